@@ -2,8 +2,8 @@
 
 Prints, for a generated reef (``oysterflow.synth.reef``), the figures the paper
 reports against manual references (section 3.1): the ratio of the sums of
-lengths, the share of the extracted length within 1 cm and 3 cm of the true
-line, and the hinge end and azimuth figures.
+lengths, the share of the extracted length within 0.5-3 cm of the true line,
+the lines with some length beyond 3 cm, and the hinge end and azimuth figures.
 
 Usage: ``python benchmarks/centerline_accuracy.py [--n 3000] [--seed 21]``
 """
@@ -20,14 +20,17 @@ from oysterflow.centerline import centerlines
 
 
 def share_within(lines, truths, tolerances):
-    """Share of the lines' length within each tolerance of the truth, m."""
+    """Share of the lines' length within each tolerance of the truth, m, and
+    the indices of the lines with some length beyond the largest one."""
     pieces = shapely.segmentize(lines, 0.001)
     xy, index = shapely.get_coordinates(pieces, return_index=True)
     same = index[1:] == index[:-1]
     mid = ((xy[1:] + xy[:-1]) / 2)[same]
     seg = np.hypot(*np.diff(xy, axis=0).T)[same]
-    dist = shapely.distance(shapely.points(mid), truths[index[:-1][same]])
-    return [seg[dist <= t].sum() / seg.sum() for t in tolerances]
+    owner = index[:-1][same]
+    dist = shapely.distance(shapely.points(mid), truths[owner])
+    beyond = np.unique(owner[dist > max(tolerances)])
+    return [seg[dist <= t].sum() / seg.sum() for t in tolerances], beyond
 
 
 def azimuth(lines):
@@ -51,9 +54,11 @@ def main():
     rel = out["length_2d"][ok] / reef["length"][ok] - 1
     print(f"sum of lengths, extracted / true: {ratio:.4f} (paper vs manual: 1.015)")
     print(f"per shell: median {np.median(rel):+.2%}, worst {rel.min():+.1%} / {rel.max():+.1%}")
-    within = share_within(lines, truth, [0.005, 0.01, 0.02, 0.03])
+    within, beyond = share_within(lines, truth, [0.005, 0.01, 0.02, 0.03])
     print("share of extracted length within 0.5 / 1 / 2 / 3 cm of the true line: "
           + " / ".join(f"{w:.2%}" for w in within) + " (paper: 58% / 86% / - / 100%)")
+    print(f"lines with some length beyond 3 cm: {len(beyond)}"
+          + (f" (rows {', '.join(map(str, np.flatnonzero(ok)[beyond]))})" if len(beyond) else ""))
     start, hinge = shapely.get_point(lines, 0), shapely.get_point(truth, 0)
     right = shapely.distance(start, hinge) < shapely.distance(start, shapely.get_point(truth, -1))
     print(f"hinge end found: {right.mean():.2%}")

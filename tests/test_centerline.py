@@ -41,8 +41,37 @@ def test_sum_of_lengths_within_half_a_percent(reef):
 
 def test_line_lies_near_the_true_line(reef):
     shells, out = reef
-    assert share_within(out["geometry"], shells["true_line"], 0.01) >= 0.95
-    assert share_within(out["geometry"], shells["true_line"], 0.03) >= 0.995
+    assert share_within(out["geometry"], shells["true_line"], 0.01) >= 0.995
+    assert share_within(out["geometry"], shells["true_line"], 0.03) == 1.0
+
+
+@pytest.fixture(scope="module")
+def broad():
+    """Short, wide shells with broad hinges and lamellae, where the tip is
+    ill-defined and the Voronoi tree has its shortest axis ends."""
+    rng = np.random.default_rng(0)
+    n = 1000
+    length = rng.uniform(0.1, 0.4, n)
+    width = length / rng.uniform(1.4, 1.8, n)
+    freehand = rng.random(n) < 0.4
+    shells = [synth.shell(length[i], width[i], hinge_width=width[i] * rng.uniform(0.25, 0.4),
+                          bend=rng.uniform(-10, 10), bumps=rng.poisson(0.8),
+                          n_vertices=int(rng.integers(500, 2001) if freehand[i]
+                                         else rng.integers(25, 76)),
+                          jitter=0.0007 if freehand[i] else 0.0, azimuth=rng.uniform(0, 360),
+                          rng=rng) for i in range(n)]
+    return shells, centerlines([s.outline for s in shells])
+
+
+def test_broad_shells_keep_their_axis_ends(broad):
+    # Before the disc-overhang test of pruning, the axis end of a broad hinge or
+    # rounded margin was pruned as a wiggle: sum 0.9965, 97.4% within 1 cm and
+    # 99.87% within 3 cm here; now 0.9997, 99.8% and 100%.
+    shells, out = broad
+    truths = [s.true_line for s in shells]
+    assert out["length_2d"].sum() / sum(s.length for s in shells) == pytest.approx(1.0, abs=0.002)
+    assert share_within(out["geometry"], truths, 0.01) >= 0.995
+    assert share_within(out["geometry"], truths, 0.03) >= 0.999
 
 
 def test_hinge_end_is_found(reef):

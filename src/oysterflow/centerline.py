@@ -51,9 +51,16 @@ class Params:
         Outline points after resampling (paper: "limited up to 100").
     prune_ratio : float
         A side branch of the Voronoi tree shorter than this many inscribed
-        radii at its junction is a trace of the outline's wiggles (a growth
-        lamella, a corner of the distal margin), not of the shell's axis, and
-        is pruned before the longest path is sought.
+        radii at its junction may be a trace of the outline's wiggles (a
+        growth lamella, a corner of the distal margin), not of the shell's
+        axis; 0 turns pruning off.
+    prune_overhang : float
+        Such a branch is pruned before the longest path is sought only if
+        the inscribed disc at its leaf reaches out of the disc at its
+        junction by less than this many junction radii. On generated shells
+        a wiggle's disc reaches out by 0-2%, the disc at the end of the
+        shell's axis (a broad hinge, the centre of a rounded distal margin,
+        left bare by the first round) mostly by 15-95%.
     prune_passes : int
         Pruning rounds; a second round removes the branches of branches
         that the wobble of a freehand outline leaves on a rounded margin.
@@ -63,6 +70,13 @@ class Params:
     max_opening_angle : float
         A junction whose opening angle is below this marks a corner branch,
         degrees (paper: 155).
+    cover_tolerance : float
+        An end node whose inscribed disc lies within the disc of a node
+        further in, grown by this share of its radius, is passed over before
+        extending: at a rounded margin the path runs on from the centre of the
+        margin's circle in an arbitrary direction.
+    cover_depth : int
+        End nodes inspected for such covered discs.
     fit_share : float
         Share of the line's length used for the line fit that extends an end.
     max_extension : float
@@ -78,9 +92,12 @@ class Params:
 
     max_points: int = 100
     prune_ratio: float = 1.0
+    prune_overhang: float = 0.10
     prune_passes: int = 2
     junction_share: float = 0.30
     max_opening_angle: float = 155.0
+    cover_tolerance: float = 0.02
+    cover_depth: int = 12
     fit_share: float = 0.10
     max_extension: float = 3.0
     n_out: int = 50
@@ -151,7 +168,7 @@ def _batch(polygons, p: Params):
     # length of the tree edge to each neighbour, used by pruning and the sweeps
     tri["edge"] = np.hypot(*np.moveaxis(nodes[np.clip(tri["neighbors"], 0, None)]
                                         - nodes[:, None], -1, 0))
-    keep = prune_spurs(tri, radius, p.prune_ratio, p.prune_passes)
+    keep = prune_spurs(tri, nodes, radius, p)
     path, n_nodes = longest_paths(tri, radius, keep)
     ok = n_nodes >= 2
     P = _gather(nodes, path, n_nodes)
@@ -315,13 +332,17 @@ def _in_triangle(p, a, b, c):
     return ((s1 >= 0) & (s2 >= 0) & (s3 >= 0)) | ((s1 <= 0) & (s2 <= 0) & (s3 <= 0))
 
 
-def prune_spurs(tri, radius, ratio, passes=2):
+def prune_spurs(tri, nodes, radius, p: Params):
     """Mark the Voronoi vertices kept after pruning insignificant side branches.
 
     A branch runs from a leaf to the first junction (a vertex with three
-    neighbours). It is pruned when it is shorter than ``ratio`` times the
-    inscribed radius at that junction: such a branch only traces a wiggle of
-    the outline. Each of the ``passes`` rounds prunes the branches left
+    neighbours). It only traces a wiggle of the outline when it is shorter
+    than ``p.prune_ratio`` inscribed radii at that junction and the leaf's
+    inscribed disc lies within the junction's, grown by ``p.prune_overhang``
+    of its radius: the wiggle adds next to nothing to the shell's extent.
+    The end of the shell's axis at a broad hinge or a rounded distal margin
+    is as short, but its disc reaches far beyond the junction's, so it is
+    kept. Each of the ``p.prune_passes`` rounds prunes the branches left
     bare by the one before; shells left with fewer than three vertices keep
     their whole tree.
 
@@ -330,19 +351,24 @@ def prune_spurs(tri, radius, ratio, passes=2):
     keep : ndarray of bool, shape (T,)
     """
     keep = np.ones(len(radius), dtype=bool)
-    if ratio <= 0 or not len(radius):
+    if p.prune_ratio <= 0 or not len(radius):
         return keep
     nbr, shell = tri["neighbors"], tri["shell"]
     n_shells = int(shell.max()) + 1
     starts = np.flatnonzero(np.r_[True, shell[1:] != shell[:-1]])
     widest = np.repeat(np.maximum.reduceat(radius, starts), np.diff(np.r_[starts, len(shell)]))
-    for _ in range(passes):
+    for _ in range(p.prune_passes):
         live = _live(nbr, keep)
         degree = (live >= 0).sum(axis=1)
         leaves = np.flatnonzero(keep & (degree == 1))
         visited, owner, length, junction = _branches(leaves, live, degree, tri["edge"],
-                                                     ratio * widest)
-        short = (junction >= 0) & (length < ratio * radius[np.clip(junction, 0, None)])
+                                                     p.prune_ratio * widest)
+        at = np.clip(junction, 0, None)
+        r_junction = radius[at]
+        # how far the leaf's disc reaches from the junction's centre
+        reach = np.hypot(*(nodes[leaves] - nodes[at]).T) + radius[leaves]
+        short = ((junction >= 0) & (length < p.prune_ratio * r_junction)
+                 & (reach < (1 + p.prune_overhang) * r_junction))
         keep[visited[short[owner]]] = False
     counts = np.bincount(shell[keep], minlength=n_shells)
     keep |= counts[shell] < 3
@@ -538,16 +564,16 @@ def extend_end(P, R, D, cum, n_nodes, rings, source, p: Params):
     return {"cut": cut, "rule": rule, "hit": hit}
 
 
-def _covered_end(P, R, cum, n_nodes, p: Params, tolerance=0.02, depth=12):
+def _covered_end(P, R, cum, n_nodes, p: Params):
     """Number of end nodes whose inscribed disc lies inside the disc of a node
-    further in: at a rounded margin the path runs on from the centre of the
-    margin's circle in an arbitrary direction, and those nodes add nothing.
-    The first ``depth`` nodes are inspected."""
+    further in (``p.cover_tolerance``): at a rounded margin the path runs on
+    from the centre of the margin's circle in an arbitrary direction, and
+    those nodes add nothing. The first ``p.cover_depth`` nodes are inspected."""
     S, K = cum.shape
-    m = min(K, depth)
+    m = min(K, p.cover_depth)
     Pm, Rm = P[:, :m], np.nan_to_num(R[:, :m])
     gap = np.linalg.norm(Pm[:, :, None] - Pm[:, None, :], axis=-1)  # (S, k, j)
-    inside = gap + Rm[:, :, None] <= Rm[:, None, :] * (1 + tolerance)
+    inside = gap + Rm[:, :, None] <= Rm[:, None, :] * (1 + p.cover_tolerance)
     inward = np.arange(m)[None, :, None] < np.arange(m)[None, None, :]
     in_end = (cum[:, :m] < p.junction_share * cum[:, -1:])[:, None, :]
     covered = (inside & inward & in_end).any(axis=2)
