@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-import triangle
+from triangle.core import triang
 
 RULES = np.array(["end", "junction", "fit"], dtype=object)
 
@@ -222,28 +222,32 @@ def resample_outlines(polygons, n_points):
         ``origin`` for local coordinates) and, for every resampled point, the input segment it lies
         on (``segment``), so that extensions can end exactly on the input.
     """
-    ext = shapely.get_exterior_ring(polygons)
-    xy, ring = shapely.get_coordinates(ext, return_index=True)
-    first = np.searchsorted(ring, np.arange(len(polygons)))
+    if shapely.get_num_interior_rings(polygons).any():
+        polygons = shapely.polygons(shapely.get_exterior_ring(polygons))
+    # a polygon's coordinates are its exterior ring's: no ring objects needed
+    xy = shapely.get_coordinates(polygons)
+    count = shapely.get_num_coordinates(polygons) - 1
+    first = np.r_[0, np.cumsum(count[:-1] + 1)]
     origin = xy[first]
     step = np.diff(xy, axis=0)
     seg = np.sqrt(step[:, 0] ** 2 + step[:, 1] ** 2)
-    seg[ring[1:] != ring[:-1]] = 0.0
+    seg[first[1:] - 1] = 0.0  # from one ring's last vertex to the next one's first
     cum = np.concatenate([[0.0], np.cumsum(seg)])
-    perimeter = cum[np.r_[first[1:] - 1, len(cum) - 1]] - cum[first]
+    perimeter = cum[first + count] - cum[first]
     # Rings are laid end to end on one axis, one unit of gap apart, so a single
-    # np.interp resamples them all.
+    # search resamples them all.
     shift = np.cumsum(np.r_[0.0, perimeter[:-1] + 1.0]) - cum[first]
-    axis = cum + np.repeat(shift, np.diff(np.r_[first, len(cum)]))
+    axis = cum + np.repeat(shift, count + 1)
     at = (np.arange(n_points) / n_points)[None, :] * perimeter[:, None] + (cum[first] + shift)[
         :, None
     ]
     segment = np.clip(np.searchsorted(axis, at, side="right") - 1, 0, len(xy) - 2)
-    frac = (at - axis[segment]) / np.maximum(axis[segment + 1] - axis[segment], 1e-300)
-    rings = xy[segment] + frac[..., None] * (xy[segment + 1] - xy[segment])
+    start = axis[segment]
+    frac = (at - start) / np.maximum(axis[segment + 1] - start, 1e-300)
+    rings = xy[segment] + frac[..., None] * step[segment]
     rings -= origin[:, None, :]
     source = {"vertices": xy, "origin": origin, "first": first, "segment": segment,
-              "count": np.bincount(ring, minlength=len(polygons)) - 1}
+              "count": count}
     return rings, origin, source
 
 
@@ -262,14 +266,18 @@ def triangulate(rings):
     segments = np.c_[np.arange(n), (np.arange(n) + 1) % n]
     points, tris, nbrs, shell = [], [], [], []
     for i, ring in enumerate(rings):
-        # 'p': triangulate the outline as a constrained PSLG and discard the
-        # triangles outside it; 'n': return neighbours; 'Q': quiet.
-        res = triangle.triangulate({"vertices": ring, "segments": segments}, "pnQ")
-        t = res.get("triangles")
+        # Triangle's own entry point, without the dict translation of
+        # triangle.triangulate. 'p': triangulate the outline as a constrained
+        # PSLG and discard the triangles outside it; 'n': return neighbours;
+        # 'P', 'B': no segments or boundary markers (unused); 'Q': quiet;
+        # 'z': zero-based indices. The vertices are returned, as a ring that
+        # crosses itself gains one at each crossing.
+        res, _ = triang({"pointlist": ring, "segmentlist": segments}, "QzpnPB")
+        t = res.get("trianglelist")
         if t is not None and len(t):
-            points.append(res["vertices"])
+            points.append(res["pointlist"])
             tris.append(t)
-            nbrs.append(res["neighbors"])
+            nbrs.append(res["neighborlist"])
             shell.append(i)
     if not tris:
         empty = np.zeros((0, 3), dtype=np.int64)
