@@ -456,21 +456,21 @@ def _sweep(live, length, sources):
     ``live`` (T, 3) holds each vertex's neighbours (-1: none) and ``length``
     the matching edge lengths.
     """
-    dist = np.full(len(live), -1.0)
+    # one extra slot, counted as visited, takes the -1 of missing neighbours
+    dist = np.full(len(live) + 1, -1.0)
+    dist[-1] = 0.0
     parent = np.full(len(live), -1)
     dist[sources] = 0.0
     frontier = sources
     while len(frontier):
         dst = live[frontier].ravel()
-        src = np.repeat(frontier, live.shape[1])
-        step = length[frontier].ravel()
-        new = dst >= 0
-        new[new] = dist[dst[new]] < 0
-        src, dst = src[new], dst[new]
-        dist[dst] = dist[src] + step[new]
+        new = dist[dst] < 0
+        src = np.repeat(frontier, live.shape[1])[new]
+        dst = dst[new]
+        dist[dst] = dist[src] + length[frontier].ravel()[new]
         parent[dst] = src
         frontier = dst
-    return dist, parent
+    return dist[:-1], parent
 
 
 def _farthest(score, shell, keep):
