@@ -76,7 +76,7 @@ def test_router_sends_each_point_to_exactly_the_tiles_whose_halo_holds_it(scatte
     t = tiling.tile_index(scattered, tile_size=size)
     rng = np.random.default_rng(1)
     xyz = np.c_[rng.uniform(-1, 7, (50000, 2)), np.zeros(50000)]
-    idx, rows = tiling.TileRouter(t).route(xyz)
+    idx, rows = tiling.TileRouter(t).route(xyz[:, 0], xyz[:, 1])
     got = set(zip(idx.tolist(), rows.tolist(), strict=True))
     want = set()
     for row in range(len(t["tile"])):
@@ -104,6 +104,47 @@ def test_tile_points_pass_writes_each_tiles_halo_points(scattered, tmp_path):
     assert not list((tmp_path / "tiles").glob(".*"))
 
 
+def test_tile_files_hold_the_same_points_whatever_the_number_of_workers(scattered, tmp_path):
+    t = tiling.tile_index(scattered, tile_size=2.0)
+    rng = np.random.default_rng(5)
+    paths = [write_las(tmp_path / f"c{k}.laz", np.c_[rng.uniform(-0.5, 6.5, (n, 2)),
+                                                      rng.uniform(0, 1, n)], "EPSG:25833")
+             for k, n in enumerate((30000, 11000))]
+    files, tr = pointcloud.check_cloud(paths, "EPSG:25833")
+    written = {}
+    for workers in (1, 3):
+        out = tmp_path / f"w{workers}"
+        counts = tiling.write_tile_points(files, tr, t, out, chunk_size=7000, workers=workers,
+                                          outlines=scattered)
+        written[workers] = {name: sorted(map(tuple, tiling.read_points(out / f"{name}.xyz")))
+                            for name in t["tile"]}
+        assert sum(counts.values()) > 0
+        assert not list(out.glob(".*"))
+    assert written[1] == written[3]
+
+
+def test_reprojected_cloud_is_routed_in_the_outlines_crs(scattered, tmp_path):
+    t = tiling.tile_index(scattered, tile_size=2.0)
+    rng = np.random.default_rng(6)
+    # the same place in WGS 84 / UTM 33N; the outlines are in ETRS89 / UTM 33N
+    xyz = np.c_[rng.uniform(-0.5, 6.5, (20000, 2)) + [500000, 5300000], rng.uniform(0, 1, 20000)]
+    path = write_las(tmp_path / "c.laz", xyz, "EPSG:32633")
+    files, tr = pointcloud.check_cloud([path], "EPSG:25833", crs_mode="transform")
+    assert tr[0] is not None
+    moved = tr[0](np.concatenate(list(pointcloud.iter_chunks(path))))
+    shifted = tiling.tile_index(outlines_of([shapely.affinity.translate(p, 500000, 5300000)
+                                             for p in scattered.polygons]), tile_size=2.0)
+    counts = tiling.write_tile_points(files, tr, shifted, tmp_path / "tiles", workers=2)
+    for row, name in enumerate(shifted["tile"]):
+        got = tiling.read_points(tmp_path / "tiles" / f"{name}.xyz")
+        x0, y0, x1, y1 = tiling.halo_bounds(shifted, row)
+        want = moved[(moved[:, 0] >= x0) & (moved[:, 0] < x1)
+                     & (moved[:, 1] >= y0) & (moved[:, 1] < y1)]
+        assert counts[name] == len(got) == len(want)
+        np.testing.assert_array_equal(np.sort(got[:, 1]), np.sort(want[:, 1]))
+    assert t["tile"].size  # the unshifted index is only the fixture's
+
+
 def test_failed_pass_leaves_no_tile_files(scattered, tmp_path):
     t = tiling.tile_index(scattered, tile_size=2.0)
     good = write_las(tmp_path / "a.laz", np.c_[np.ones((100, 2)), np.zeros(100)], "EPSG:25833")
@@ -111,9 +152,10 @@ def test_failed_pass_leaves_no_tile_files(scattered, tmp_path):
     bad.write_bytes(good.read_bytes()[:400])
     files, tr = pointcloud.check_cloud([good], "EPSG:25833")
     files.append(pointcloud.CloudFile(bad, "1.2", 0, 100, True, False, (0, 0, 0), (1, 1, 1)))
-    with pytest.raises(OysterflowError, match="b.laz"):
-        tiling.write_tile_points(files, tr + [None], t, tmp_path / "out")
-    assert list((tmp_path / "out").iterdir()) == []
+    for workers in (1, 2):
+        with pytest.raises(OysterflowError, match="b.laz"):
+            tiling.write_tile_points(files, tr + [None], t, tmp_path / "out", workers=workers)
+        assert list((tmp_path / "out").iterdir()) == []
 
 
 def test_index_round_trip(scattered, tmp_path):
@@ -132,8 +174,8 @@ def test_with_outlines_every_point_inside_an_outline_reaches_its_tile_and_few_ot
     t = tiling.tile_index(scattered, tile_size=2.0)
     rng = np.random.default_rng(3)
     xyz = np.c_[rng.uniform(-0.5, 6.5, (300000, 2)), np.zeros(300000)]
-    whole, _ = tiling.TileRouter(t).route(xyz)
-    idx, rows = tiling.TileRouter(t, scattered).route(xyz)
+    whole, _ = tiling.TileRouter(t).route(xyz[:, 0], xyz[:, 1])
+    idx, rows = tiling.TileRouter(t, scattered).route(xyz[:, 0], xyz[:, 1])
     got = set(zip(idx.tolist(), rows.tolist(), strict=True))
     row_of = {name: r for r, name in enumerate(t["tile"])}
     for i, polygon in enumerate(scattered.polygons):

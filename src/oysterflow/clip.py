@@ -1,9 +1,12 @@
 """Clipping a tile's points to each shell outline (paper, step 6).
 
 The points are bucketed once into square cells (a radix sort on 16-bit cell
-keys); a shell then looks only at the cells under its bounding box, and
-:func:`shapely.contains_xy` tests those points against the outline in one
-vectorised call. No shapely object is ever made per point.
+keys). A shell then looks only at the cells under its bounding box, and sorts
+them with two vectorised predicates on the cells themselves: a cell inside
+the outline gives all its points, a cell apart from it none, and only the
+points of the cells its boundary crosses are tested, with
+:func:`shapely.contains_xy` in one call. No shapely object is ever made per
+point.
 """
 
 from __future__ import annotations
@@ -14,10 +17,11 @@ import numpy as np
 import shapely
 
 MAX_CELLS = 65535  # keys must fit in uint16 for numpy's radix sort
+SLACK = 1e-6  # m; cell boxes are grown by this, beyond any rounding of the bucketing
 
 
 class CellIndex:
-    """Points of a tile bucketed into square cells for fast bounding-box queries.
+    """Points of a tile bucketed into square cells for fast outline queries.
 
     Parameters
     ----------
@@ -30,12 +34,14 @@ class CellIndex:
     Examples
     --------
     >>> pts = np.array([[0.0, 0.0, 1.0], [0.5, 0.5, 2.0], [0.9, 0.1, 3.0]])
-    >>> sorted(CellIndex(pts, cell=0.25).in_bounds((0.4, 0.0, 1.0, 0.6)).tolist())
+    >>> index = CellIndex(pts, cell=0.25)
+    >>> sorted(index.in_bounds((0.4, 0.0, 1.0, 0.6)).tolist())
     [1, 2]
+    >>> index.count_within(shapely.box(0.4, 0.05, 1.0, 0.6))
+    2
     """
 
     def __init__(self, xyz: np.ndarray, cell: float = 0.01):
-        self.xyz = xyz
         n = len(xyz)
         if n:
             self.x0, self.y0 = xyz[:, 0].min(), xyz[:, 1].min()
@@ -43,7 +49,7 @@ class CellIndex:
             h = xyz[:, 1].max() - self.y0
         else:
             self.x0 = self.y0 = w = h = 0.0
-        cell = max(cell, math.sqrt(max(w * h, 0.0) / (MAX_CELLS / 2)), 1e-6)
+        cell = max(cell, math.sqrt(max(w * h, 0.0) / MAX_CELLS), 1e-6)
         while (math.floor(w / cell) + 1) * (math.floor(h / cell) + 1) > MAX_CELLS:
             cell *= 1.1
         self.cell = cell
@@ -53,15 +59,42 @@ class CellIndex:
         iy = ((xyz[:, 1] - self.y0) * (1 / cell)).astype(np.uint16)
         keys = ix * np.uint16(self.ny) + iy
         self.order = np.argsort(keys, kind="stable")
+        # x, y, z in cell order, each contiguous: a cell's points are one slice
+        self.points = np.empty((3, n))
+        for k in range(3):
+            np.take(xyz[:, k], self.order, out=self.points[k])
+        self.counts = np.bincount(keys, minlength=self.nx * self.ny)
         self.starts = np.zeros(self.nx * self.ny + 1, dtype=np.int64)
-        np.cumsum(np.bincount(keys, minlength=self.nx * self.ny), out=self.starts[1:])
+        np.cumsum(self.counts, out=self.starts[1:])
 
     def in_bounds(self, bounds) -> np.ndarray:
         """Indices of the points inside ``(xmin, ymin, xmax, ymax)`` (in cell order)."""
-        return self._candidates(bounds)[0]
+        pos = self._positions(self._cells(bounds)[0])
+        x, y = self.points[0, pos], self.points[1, pos]
+        xmin, ymin, xmax, ymax = bounds
+        return self.order[pos[(x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)]]
 
-    def _candidates(self, bounds):
-        """Indices and coordinates of the points inside ``bounds``."""
+    def within(self, polygon) -> np.ndarray:
+        """Indices of the points inside ``polygon`` (boundary excluded, grouped by cell)."""
+        return self.order[self._inside(polygon)]
+
+    def points_within(self, polygon) -> np.ndarray:
+        """Coordinates of the points inside ``polygon``, ``(m, 3)``."""
+        return self.points[:, self._inside(polygon)].T
+
+    def count_within(self, polygon) -> int:
+        """Number of points inside ``polygon``; the cells inside it are counted
+        without touching their points."""
+        inner, edge = self._classify(polygon)
+        return int(self.counts[inner].sum()) + int(self._test(polygon, edge).size)
+
+    def _inside(self, polygon) -> np.ndarray:
+        """Positions (in cell order) of the points inside ``polygon``."""
+        inner, edge = self._classify(polygon)
+        return np.concatenate([self._positions(inner), self._test(polygon, edge)])
+
+    def _cells(self, bounds):
+        """Keys and grid columns/rows of the non-empty cells meeting ``bounds``."""
         xmin, ymin, xmax, ymax = bounds
         c = self.cell
         ix0 = max(math.floor((xmin - self.x0) / c), 0)
@@ -69,30 +102,36 @@ class CellIndex:
         iy0 = max(math.floor((ymin - self.y0) / c), 0)
         iy1 = min(math.floor((ymax - self.y0) / c), self.ny - 1)
         if ix0 > ix1 or iy0 > iy1:
-            return np.empty(0, dtype=np.int64), self.xyz[:0]
-        # Cells of one column are consecutive keys: one slice per column.
-        columns = np.arange(ix0, ix1 + 1) * self.ny
-        lo, hi = self.starts[columns + iy0], self.starts[columns + iy1 + 1]
-        idx = np.concatenate([self.order[a:b] for a, b in zip(lo, hi, strict=True)])
-        p = self.xyz[idx]
-        keep = (p[:, 0] >= xmin) & (p[:, 0] <= xmax) & (p[:, 1] >= ymin) & (p[:, 1] <= ymax)
-        return idx[keep], p[keep]
+            empty = np.empty(0, dtype=np.int64)
+            return empty, empty, empty
+        gx, gy = np.meshgrid(np.arange(ix0, ix1 + 1), np.arange(iy0, iy1 + 1), indexing="ij")
+        keys = (gx * self.ny + gy).ravel()
+        full = self.counts[keys] > 0
+        return keys[full], gx.ravel()[full], gy.ravel()[full]
 
-    def _inside(self, polygon):
-        idx, p = self._candidates(polygon.bounds)
-        if len(idx):
-            shapely.prepare(polygon)
-            keep = shapely.contains_xy(polygon, p[:, 0], p[:, 1])
-            idx, p = idx[keep], p[keep]
-        return idx, p
+    def _classify(self, polygon):
+        """Keys of the cells inside ``polygon`` and of those its boundary may cross."""
+        keys, gx, gy = self._cells(polygon.bounds)
+        if not len(keys):
+            return keys, keys
+        c = self.cell
+        boxes = shapely.box(self.x0 + gx * c - SLACK, self.y0 + gy * c - SLACK,
+                            self.x0 + (gx + 1) * c + SLACK, self.y0 + (gy + 1) * c + SLACK)
+        shapely.prepare(polygon)
+        inner = shapely.contains_properly(polygon, boxes)
+        edge = ~inner & shapely.intersects(polygon, boxes)
+        return keys[inner], keys[edge]
 
-    def within(self, polygon) -> np.ndarray:
-        """Indices of the points inside ``polygon`` (boundary excluded, in cell order)."""
-        return self._inside(polygon)[0]
+    def _test(self, polygon, keys) -> np.ndarray:
+        """Positions of the points of cells ``keys`` that lie inside ``polygon``."""
+        pos = self._positions(keys)
+        return pos[shapely.contains_xy(polygon, self.points[0, pos], self.points[1, pos])]
 
-    def points_within(self, polygon) -> np.ndarray:
-        """Coordinates of the points inside ``polygon``, ``(m, 3)``."""
-        return self._inside(polygon)[1]
+    def _positions(self, keys) -> np.ndarray:
+        """Positions (in cell order) of all points of the cells ``keys``."""
+        lo, n = self.starts[keys], self.counts[keys]
+        # each cell's points are the slice lo .. lo + n: one arange, shifted per cell
+        return np.repeat(lo - (np.cumsum(n) - n), n) + np.arange(n.sum())
 
 
 def clip(xyz: np.ndarray, polygons, cell: float = 0.01) -> list[np.ndarray]:

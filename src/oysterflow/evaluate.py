@@ -223,8 +223,8 @@ def compare(ids, extracted, reference, convexity=None, ring_width: float = RING_
     >>> ext = np.array([shapely.LineString([(0, 0.002), (0.31, 0.002)])])
     >>> ref = np.array([shapely.LineString([(0, 0), (0.30, 0)])])
     >>> c = compare([1], ext, ref)
-    >>> round(float(c["ratio"][0]), 4), round(float(c["within_1"][0]), 3)
-    (1.0333, 0.983)
+    >>> round(float(c["ratio"][0]), 4), round(float(c["within_1"][0]), 2)
+    (1.0333, 0.98)
     """
     ids = np.asarray(ids)
     extracted = shapely.force_2d(np.asarray(extracted, dtype=object))

@@ -160,21 +160,22 @@ def _nearest_inliers(plan, nodes, outliers, candidates: int = 8):
     return distance, nearest
 
 
-def corridor_points(inside: np.ndarray, line, corridor: float) -> np.ndarray:
-    """The points of a shell (already clipped to its outline) within ``corridor`` of ``line``.
+def corridor_points(index: CellIndex, outline, line, corridor: float) -> np.ndarray:
+    """The points of a shell within ``corridor`` of its central line.
 
-    Sorted by (x, y, z), so the result depends only on the points, not on the
-    order a tile file holds them in.
+    Those inside both the outline and the line's buffer; sorted by (x, y, z),
+    so the result depends only on the points, not on the order a tile file
+    holds them in.
 
     Examples
     --------
-    >>> pts = np.array([[0.5, 0.02, 1.0], [0.2, 0.0, 2.0], [0.5, 0.3, 3.0]])
-    >>> corridor_points(pts, shapely.LineString([(0, 0), (1, 0)]), 0.05)[:, 2].tolist()
+    >>> pts = np.array([[0.5, 0.02, 1.0], [0.2, 0.0, 2.0], [0.5, 0.3, 3.0], [1.5, 0.0, 4.0]])
+    >>> corridor_points(CellIndex(pts), shapely.box(0, -1, 1, 1),
+    ...                 shapely.LineString([(0, 0), (1, 0)]), 0.05)[:, 2].tolist()
     [2.0, 1.0]
     """
-    strip = shapely.buffer(line, corridor)
-    shapely.prepare(strip)
-    pts = inside[shapely.contains_xy(strip, inside[:, 0], inside[:, 1])]
+    strip = shapely.intersection(shapely.buffer(line, corridor), outline)
+    pts = index.points_within(strip)
     return pts[np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0]))]
 
 
@@ -246,7 +247,7 @@ def shell_points(index: CellIndex, outline, line, lifting: Lifting):
         not yet cleaned; None when the outline holds fewer than
         ``lifting.min_points`` points.
     """
-    inside = index.points_within(outline)
-    if len(inside) < lifting.min_points:
-        return len(inside), None
-    return len(inside), corridor_points(inside, line, lifting.corridor)
+    n_points = index.count_within(outline)
+    if n_points < lifting.min_points:
+        return n_points, None
+    return n_points, corridor_points(index, outline, line, lifting.corridor)

@@ -429,7 +429,7 @@ def suspicious(shells, n: int = GALLERY_SIZE):
                     if e in shells and str(shells[e][i]) == "fit"]
             reasons.append(f"{'+'.join(ends)} end by fit")
         elif rank[i] == 1:
-            reasons.append(status[i])
+            reasons.append(str(status[i]))
         else:
             reasons.append(f"rel. residual {rel[i]:.0%}" if np.isfinite(rel[i]) else "")
     return order, reasons

@@ -25,6 +25,7 @@ import glob
 import math
 import struct
 import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -357,27 +358,57 @@ def check_cloud(paths, outlines_crs=None, crs_mode: str = "check"):
     return files, transforms
 
 
-def iter_chunks(path, chunk_size: int = DEFAULT_CHUNK, transform=None) -> Iterator[np.ndarray]:
-    """Yield the points of one LAS/LAZ file as float64 ``(n, 3)`` chunks, metres.
+def iter_records(path, chunk_size: int = DEFAULT_CHUNK, start: int = 0, stop=None):
+    """Yield the raw point records of one LAS/LAZ file in chunks.
 
-    Decoding errors (a file damaged inside its point data) become an
-    :class:`OysterflowError` naming the file.
+    Each item is ``(records, scales, offsets)``: a numpy structured array
+    with the integer fields ``X``, ``Y``, ``Z``, and the header's scales and
+    offsets. ``start`` and ``stop`` select the points ``start .. stop - 1``
+    (a LAZ file seeks through its chunk table). Decoding errors (a file
+    damaged inside its point data) become an :class:`OysterflowError`
+    naming the file.
     """
     import laspy
 
     try:
         with laspy.open(path, laz_backend=laspy.LazBackend.LazrsParallel) as f:
             scales, offsets = f.header.scales, f.header.offsets
-            for chunk in f.chunk_iterator(chunk_size):
-                xyz = np.empty((len(chunk), 3))
-                for k, name in enumerate("XYZ"):  # in place: no temporaries per axis
-                    np.multiply(chunk[name], scales[k], out=xyz[:, k])
-                    xyz[:, k] += offsets[k]
-                yield transform(xyz) if transform is not None else xyz
+            stop = f.header.point_count if stop is None else min(stop, f.header.point_count)
+            if 0 < start < stop:
+                f.seek(start)
+            while start < stop:
+                chunk = f.read_points(min(chunk_size, stop - start))
+                if not len(chunk):
+                    raise OysterflowError(f"{path}: the point data ends after {start} of "
+                                          f"{stop} points")
+                start += len(chunk)
+                yield chunk.array, scales, offsets
     except OysterflowError:
         raise
     except Exception as exc:  # laspy/lazrs raise many types on damaged data
         raise OysterflowError(f"{path}: cannot decode points: {exc}") from None
+
+
+def coordinates(records, scales, offsets, index=None) -> np.ndarray:
+    """Scaled coordinates ``(n, 3)`` of raw records (of ``records[index]``), m.
+
+    The result is the transpose of a C-ordered ``(3, n)`` array, so each of
+    x, y and z is contiguous; the values are laspy's ``X * scale + offset``.
+    """
+    n = len(records) if index is None else len(index)
+    out = np.empty((3, n))
+    for k, name in enumerate("XYZ"):  # in place: no temporaries per axis
+        raw = records[name] if index is None else records[name][index]
+        np.multiply(raw, scales[k], out=out[k])
+        out[k] += offsets[k]
+    return out.T
+
+
+def iter_chunks(path, chunk_size: int = DEFAULT_CHUNK, transform=None) -> Iterator[np.ndarray]:
+    """Yield the points of one LAS/LAZ file as float64 ``(n, 3)`` chunks, metres."""
+    for records, scales, offsets in iter_records(path, chunk_size):
+        xyz = coordinates(records, scales, offsets)
+        yield transform(xyz) if transform is not None else xyz
 
 
 def read_copc_bounds(path, bounds, transform=None) -> np.ndarray:
@@ -412,3 +443,17 @@ def read_copc_bounds(path, bounds, transform=None) -> np.ndarray:
 def progress(message: str) -> None:
     """One line of progress on stderr (commands report long work there)."""
     print(message, file=sys.stderr, flush=True)
+
+
+class Throttled:
+    """:func:`progress`, at most one line every ``interval`` seconds (picklable, so
+    that worker processes can report too)."""
+
+    def __init__(self, interval: float = 5.0):
+        self.interval, self.last = interval, 0.0
+
+    def __call__(self, message: str) -> None:
+        now = time.monotonic()
+        if now - self.last > self.interval:
+            self.last = now
+            progress(message)

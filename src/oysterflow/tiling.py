@@ -19,7 +19,8 @@ incremental re-run touches only the tiles whose outlines changed.
   attributes, halo); the workflow re-runs a tile only when it changes.
 
 Tile points are stored as ``<tile>.xyz``: a 64-byte header (magic
-``OYSTXYZ1``, point count) followed by float64 x, y, z, bit-identical to the
+``OYSTXYZ2``, point count) followed by one block per chunk of the pass (a
+uint64 count, then the float64 x, y and z columns), bit-identical to the
 decoded LAS coordinates whatever the grid. Files are appended chunk by chunk
 and renamed into place only when the pass has finished, so a killed pass
 leaves no partial tile.
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import struct
 from pathlib import Path
 
@@ -39,10 +41,10 @@ from oysterflow.errors import OysterflowError
 
 DEFAULT_TILE_SIZE = 3.0  # m; ~1.1 GB peak RSS per tile at 150 points/cm² (docs/pointcloud.md)
 DEFAULT_MARGIN = 0.05
-MAGIC = b"OYSTXYZ1"
+MAGIC = b"OYSTXYZ2"
 HEADER = 64
 _HALO = ("halo_xmin", "halo_ymin", "halo_xmax", "halo_ymax")
-SNAP = 100  # routing cells per tile side
+SNAP = 300  # routing cells per tile side (1 cm at 3 m tiles)
 MAX_ROUTING_CELLS = 60_000_000  # ~0.25 GB per table layer; 0.05 km² at 3 m tiles
 
 
@@ -99,7 +101,7 @@ def tile_index(outlines, tile_size: float = DEFAULT_TILE_SIZE, origin=(0.0, 0.0)
     ...              np.array([""], dtype=object))
     >>> t = tile_index(o, tile_size=2.0, margin=0.0)
     >>> t["tile"].tolist(), round(float(t["halo_xmin"][0]), 6), float(t["halo_xmax"][0])
-    (['1_0'], 1.9, 4.0)
+    (['1_0'], 1.893333, 4.0)
     """
     if not tile_size > 0:
         raise OysterflowError(f"tile size must be positive, not {tile_size}")
@@ -250,6 +252,7 @@ class TileRouter:
             depth += used
         self.count = count.ravel()
         self.layers = [layer.ravel() for layer in layers]
+        self.n_tiles = len(tiles["tile"])
 
     def _touched(self, outlines, ids, x0, y0, x1, y1):
         """Cells of a halo (cell range x0..x1, y0..y1) touching the tile's outlines."""
@@ -279,21 +282,33 @@ class TileRouter:
                 grown, centres_x, centres_y)
         return used
 
-    def route(self, xyz: np.ndarray):
-        """Return ``(point_indices, tile_rows)`` of every (point, tile) pair."""
+    def route(self, x, y, scales=(1.0, 1.0), offsets=(0.0, 0.0)):
+        """Return ``(point_indices, tile_rows)`` of every (point, tile) pair.
+
+        The points are at ``x * scale + offset``, ``y * scale + offset``: raw
+        LAS integers (with the header's scales and offsets) are routed without
+        first being turned into coordinates.
+        """
+        return self._route_cells(self._cells(x, y, scales, offsets))
+
+    def _cells(self, x, y, scales, offsets) -> np.ndarray:
+        """Routing cell of each point; cells beyond every halo map to the empty ring."""
         cell = None
-        for axis, o, q0, n in ((0, self.ox, self.qx0, self.nx), (1, self.oy, self.qy0, self.ny)):
-            q = xyz[:, axis] - o
-            q *= 1 / self.cell
-            q -= q0  # an integer-valued float near q: exact (Sterbenz)
-            np.maximum(q, 0, out=q)  # clamped to the empty ring, then truncation is floor
-            np.minimum(q, n - 1, out=q)
+        axes = ((x, scales[0], offsets[0], self.ox, self.qx0, self.nx),
+                (y, scales[1], offsets[1], self.oy, self.qy0, self.ny))
+        for raw, scale, offset, o, q0, n in axes:
+            q = np.multiply(raw, scale / self.cell)
+            q += (offset - o) / self.cell - q0
+            np.clip(q, 0, n - 1, out=q)  # clamped to the empty ring, then truncation is floor
             q = q.astype(np.int64)
             if cell is None:
                 cell = q
                 cell *= self.ny
             else:
                 cell += q
+        return cell
+
+    def _route_cells(self, cell: np.ndarray):
         own = self.layers[0][cell]
         points = [np.flatnonzero(own >= 0)]
         rows = [own[points[0]]]
@@ -306,7 +321,7 @@ class TileRouter:
 
 
 def write_tile_points(files, transforms, tiles: dict, out_dir, chunk_size: int = 2_000_000,
-                      report=None, outlines=None) -> dict:
+                      report=None, outlines=None, workers: int = 1) -> dict:
     """One streaming pass over LAS/LAZ files writing each tile's points.
 
     Parameters
@@ -325,90 +340,144 @@ def write_tile_points(files, transforms, tiles: dict, out_dir, chunk_size: int =
         The outlines the index was made of: each tile then gets only the
         points of routing cells touching one of its outlines (all the points
         its shells can use) instead of its whole halo.
+    workers : int
+        Processes sharing the pass, each decoding and routing a contiguous
+        share of the points (laspy holds the GIL while it decodes, so threads
+        would not overlap). The files hold the same points whatever the
+        number (in another order, on which no result depends).
 
     Returns
     -------
     dict of tile -> number of points written
     """
-    from oysterflow.pointcloud import iter_chunks
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     for stale in out_dir.glob(".*.xyz.*.tmp"):  # left by a killed pass
         stale.unlink(missing_ok=True)
     router = TileRouter(tiles, outlines)
     names = tiles["tile"]
-    tmp = [out_dir / f".{name}.xyz.{os.getpid()}.tmp" for name in names]
-    counts = np.zeros(len(names), dtype=np.int64)
-    total = sum(f.point_count for f in files)
-    done = 0
+    shares = _shares(files, workers, chunk_size)
+    tmp = [[out_dir / f".{name}.xyz.{os.getpid()}.{w}.tmp" for name in names]
+           for w in range(len(shares))]
     try:
-        for path in tmp:
-            _write_header(path, 0)
-        for f, transform in zip(files, transforms, strict=True):
-            for xyz in _prefetch(iter_chunks(f.path, chunk_size, transform)):
-                idx, rows = router.route(xyz)
-                # 16-bit keys sort by radix; beyond 65535 tiles numpy falls back to mergesort.
-                order = np.argsort(rows.astype(np.uint16) if len(names) <= 65535 else rows,
-                                   kind="stable")
-                idx, rows = idx[order], rows[order]
-                cuts = np.flatnonzero(np.diff(rows)) + 1
-                for part in np.split(np.arange(len(rows)), cuts):
-                    if not len(part):
-                        continue
-                    t = int(rows[part[0]])
-                    with open(tmp[t], "ab") as out:
-                        out.write(np.ascontiguousarray(xyz[idx[part]]).tobytes())
-                    counts[t] += len(part)
-                done += len(xyz)
-                if report is not None:
-                    report(f"tile-points: {done:,} / {total:,} points read "
-                           f"({100 * done / max(total, 1):.0f}%)")
-        for t, path in enumerate(tmp):
-            _write_header(path, counts[t], update=True)
-            os.replace(path, out_dir / f"{names[t]}.xyz")
+        if len(shares) == 1:
+            counts = [_pass_share(router, files, transforms, chunk_size, report, shares[0],
+                                  tmp[0], "")]
+        else:
+            counts = _parallel_pass(router, files, transforms, chunk_size, report, shares, tmp)
+        total = np.sum(counts, axis=0)
+        for t, name in enumerate(names):
+            _join_parts([paths[t] for paths in tmp], total[t])
+            os.replace(tmp[0][t], out_dir / f"{name}.xyz")
     finally:
-        for path in tmp:
+        for path in (p for paths in tmp for p in paths):
             path.unlink(missing_ok=True)
-    return dict(zip(names.tolist(), counts.tolist(), strict=True))
+    return dict(zip(names.tolist(), total.tolist(), strict=True))
 
 
-def _prefetch(chunks):
-    """Decode the next chunk in a thread while this one is routed and written.
+def _shares(files, workers: int, chunk_size: int) -> list:
+    """Split the points of ``files`` into at most ``workers`` contiguous shares of
+    ``(file_index, start, stop)`` pieces, each at least one chunk long."""
+    sizes = np.array([f.point_count for f in files], dtype=np.int64)
+    ends = np.cumsum(sizes)
+    total = int(ends[-1]) if len(ends) else 0
+    workers = max(1, min(int(workers), -(-total // max(chunk_size, 1))))
+    cuts = np.linspace(0, total, workers + 1).astype(np.int64)
+    shares = []
+    for lo, hi in zip(cuts[:-1], cuts[1:], strict=True):
+        pieces = []
+        for i, (end, size) in enumerate(zip(ends, sizes, strict=True)):
+            start, stop = max(lo, end - size), min(hi, end)
+            if start < stop:
+                pieces.append((i, int(start - end + size), int(stop - end + size)))
+        shares.append(pieces)
+    return shares
 
-    lazrs and most numpy work release the GIL, so decoding and routing overlap.
-    """
-    import queue
-    import threading
 
-    box: queue.Queue = queue.Queue(maxsize=1)
-    done = object()
-    stop = threading.Event()
+def _pass_share(router, files, transforms, chunk_size, report, share, paths, label):
+    """Route one share of the points into the tile files ``paths``; returns the counts."""
+    from oysterflow.pointcloud import iter_records
 
-    def produce():
-        try:
-            for chunk in chunks:
-                if stop.is_set():
-                    return
-                box.put(chunk)
-            box.put(done)
-        except BaseException as exc:  # handed to the consumer, raised there
-            box.put(exc)
+    counts = np.zeros(len(paths), dtype=np.int64)
+    for path in paths:
+        _write_header(path, 0)
+    todo = sum(stop - start for _, start, stop in share)
+    done = 0
+    for i, start, stop in share:
+        for records, scales, offsets in iter_records(files[i].path, chunk_size, start, stop):
+            xyz, rows = _routed(router, records, scales, offsets, transforms[i])
+            for t, block in _by_tile(xyz, rows, len(paths)):
+                with open(paths[t], "ab") as out:
+                    _write_block(out, block)
+                counts[t] += len(block)
+            done += len(records)
+            if report is not None:
+                report(f"tile-points: {done:,} / {todo:,} points{label} read "
+                       f"({100 * done / max(todo, 1):.0f}%)")
+    return counts
 
-    worker = threading.Thread(target=produce, daemon=True)
-    worker.start()
-    try:
-        while (item := box.get()) is not done:
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-    finally:
-        stop.set()
-        while worker.is_alive():  # unblock a producer waiting on a full queue
-            try:
-                box.get_nowait()
-            except queue.Empty:
-                worker.join(0.01)
+
+_WORKER = {}
+
+
+def _start_worker(*state):
+    _WORKER["state"] = state
+
+
+def _worker_share(job):
+    return _pass_share(*_WORKER["state"], *job)
+
+
+def _parallel_pass(router, files, transforms, chunk_size, report, shares, tmp):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # Not fork: a forked child inherits lazrs' thread pool without its threads.
+    methods = multiprocessing.get_all_start_methods()
+    context = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+    with ProcessPoolExecutor(len(shares), mp_context=context, initializer=_start_worker,
+                             initargs=(router, files, transforms, chunk_size, report)) as pool:
+        labels = [f" of share {w + 1}/{len(shares)}" for w in range(len(shares))]
+        return list(pool.map(_worker_share, zip(shares, tmp, labels, strict=True)))
+
+
+def _join_parts(parts, count):
+    """Append the blocks of ``parts[1:]`` to ``parts[0]`` and set its point count."""
+    with open(parts[0], "ab") as out:
+        for part in parts[1:]:
+            with open(part, "rb") as f:
+                f.seek(HEADER)
+                shutil.copyfileobj(f, out, 16 << 20)
+            part.unlink()
+    _write_header(parts[0], count, update=True)
+
+
+def _routed(router, records, scales, offsets, transform):
+    """Coordinates of the routed points of a chunk of raw records and their tile
+    rows, sorted by tile. Without a CRS transform the raw integers are routed,
+    and only the routed points are turned into coordinates."""
+    from oysterflow.pointcloud import coordinates
+
+    if transform is None:
+        idx, rows = router.route(records["X"], records["Y"], scales, offsets)
+        order = _tile_order(rows, router.n_tiles)
+        return coordinates(records, scales, offsets, idx[order]), rows[order]
+    xyz = transform(coordinates(records, scales, offsets))
+    idx, rows = router.route(xyz[:, 0], xyz[:, 1])
+    order = _tile_order(rows, router.n_tiles)
+    return xyz[idx[order]], rows[order]
+
+
+def _tile_order(rows, n_tiles):
+    # 16-bit keys sort by radix; beyond 65535 tiles numpy falls back to mergesort.
+    return np.argsort(rows.astype(np.uint16) if n_tiles <= 65535 else rows, kind="stable")
+
+
+def _by_tile(xyz, rows, n_tiles):
+    """``(tile_row, points)`` for each tile present in ``rows`` (sorted)."""
+    cuts = np.searchsorted(rows, np.arange(n_tiles + 1))
+    for t in np.flatnonzero(np.diff(cuts)):
+        yield int(t), xyz[cuts[t]:cuts[t + 1]]
 
 
 def _write_header(path, count, update=False):
@@ -418,20 +487,39 @@ def _write_header(path, count, update=False):
         f.write(raw)
 
 
+def _write_block(f, xyz):
+    """Append one block: uint64 count, then the x, y and z columns (float64)."""
+    f.write(struct.pack("<Q", len(xyz)))
+    for k in range(3):
+        f.write(np.ascontiguousarray(xyz[:, k], dtype=np.float64))
+
+
 def write_points(path, xyz: np.ndarray) -> None:
     """Write points as one tile-points file (atomically)."""
-    xyz = np.ascontiguousarray(xyz, dtype=np.float64).reshape(-1, 3)
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     _write_header(tmp, len(xyz))
     with open(tmp, "ab") as f:
-        f.write(xyz.tobytes())
+        _write_block(f, xyz)
     os.replace(tmp, path)
+
+
+def count_points(path) -> int:
+    """Number of points in a ``.xyz`` tile-points file (from its header)."""
+    with open(path, "rb") as f:
+        head = f.read(HEADER)
+    if len(head) < HEADER or head[:8] != MAGIC:
+        raise OysterflowError(f"{path} is not an oysterflow tile-points file")
+    return struct.unpack_from("<Q", head, 8)[0]
 
 
 def read_points(path) -> np.ndarray:
     """Read a ``.xyz`` tile-points file as float64 ``(n, 3)`` coordinates, m.
+
+    The columns come back contiguous (the array is the transpose of a
+    ``(3, n)`` one), which is what the column-wise work of clipping wants.
 
     Examples
     --------
@@ -448,13 +536,27 @@ def read_points(path) -> np.ndarray:
             if len(head) < HEADER or head[:8] != MAGIC:
                 raise OysterflowError(f"{path} is not an oysterflow tile-points file")
             (count,) = struct.unpack_from("<Q", head, 8)
-            data = np.fromfile(f, dtype=np.float64)
+            if 24 * count > path.stat().st_size:
+                raise OysterflowError(f"{path}: truncated tile-points file (it declares "
+                                      f"{count} points)")
+            return _read_blocks(f, path, count).T
     except FileNotFoundError:
         raise OysterflowError(f"tile-points file not found: {path}") from None
-    if data.size != 3 * count:
-        raise OysterflowError(f"{path}: truncated tile-points file ({data.size // 3} of "
-                              f"{count} points)")
-    return data.reshape(-1, 3)
+
+
+def _read_blocks(f, path, count) -> np.ndarray:
+    """The blocks of a tile-points file, read straight into one ``(3, count)`` array."""
+    out = np.empty((3, count))
+    done = 0
+    while raw := f.read(8):
+        (n,) = struct.unpack("<Q", raw)
+        if done + n > count or any(f.readinto(out[k, done:done + n]) != 8 * n for k in range(3)):
+            break
+        done += n
+    if done != count or raw:
+        raise OysterflowError(f"{path}: truncated or damaged tile-points file ({done} of "
+                              f"{count} points readable)")
+    return out
 
 
 def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",

@@ -52,6 +52,7 @@ def read_clipped(path, ids):
 def run(args):
     from oysterflow import geoparquet
     from oysterflow.cli.tile import tile_table
+    from oysterflow.clip import CellIndex
     from oysterflow.lift import corridor_points, lift_line
 
     lifting = lifting_from(args)
@@ -72,7 +73,7 @@ def run(args):
             lifted["status"][i] = "failed:no_points"
             continue
         if meta["corridor"] is None:  # clip kept whole outlines: take the lift's strip
-            pts = corridor_points(pts, line, lifting.corridor)
+            pts = corridor_points(CellIndex(pts), polygon, line, lifting.corridor)
         geometry, lifted["n_nodes"][i], lifted["n_jumps"][i], lifted["length_3d"][i] = (
             lift_line(line, pts, lifting))
         lifted["geometry"][i] = geometry

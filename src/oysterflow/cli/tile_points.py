@@ -9,10 +9,11 @@ the pass has finished. COPC input needs no such pass: give the COPC file to
 
 from __future__ import annotations
 
+import os
 import time
 
 from oysterflow.errors import OysterflowError
-from oysterflow.pointcloud import CRS_MODES, DEFAULT_CHUNK, progress
+from oysterflow.pointcloud import CRS_MODES, DEFAULT_CHUNK, Throttled, progress
 
 
 def add_arguments(parser):
@@ -27,6 +28,9 @@ def add_arguments(parser):
     parser.add_argument("--outlines", default=None,
                         help="the outline file of the index: write only the points near an "
                         "outline (every point a shell can use) instead of whole halos")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                        help="processes sharing the pass, each decoding a share of the points "
+                        "(default: %(default)s)")
     parser.add_argument("--layer", default=None, help="layer of --outlines")
     parser.add_argument("--id-field", default=None, help="id field of --outlines")
 
@@ -39,13 +43,6 @@ def run(args):
     total = sum(f.point_count for f in files)
     progress(f"tile-points: {len(files)} file(s), {total:,} points, {len(tiles['tile'])} tiles")
     t0 = time.perf_counter()
-    last = [0.0]
-
-    def report(line):
-        if time.perf_counter() - last[0] > 5:
-            last[0] = time.perf_counter()
-            progress(line)
-
     outlines = None
     if args.outlines:
         from oysterflow.outlines import read_outlines
@@ -55,8 +52,10 @@ def run(args):
         if indexed != set(outlines.ids.astype(str)):
             raise OysterflowError(f"{args.outlines} does not hold the outlines {args.tiles} was "
                                   "made of; re-run `oysterflow tiles`")
+    if args.workers < 1:
+        raise OysterflowError("--workers must be at least 1")
     counts = tiling.write_tile_points(files, transforms, tiles, args.out_dir, args.chunk_size,
-                                      report, outlines)
+                                      Throttled(), outlines, args.workers)
     empty = [t for t, c in counts.items() if c == 0]
     dt = time.perf_counter() - t0
     progress(f"tile-points: {sum(counts.values()):,} points written to {len(counts)} tiles in "
