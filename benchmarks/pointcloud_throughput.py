@@ -4,8 +4,9 @@ Generates (once, cached in --work-dir) a synthetic reef cloud of at least
 2e7 points at the Stetten density (150 points/cm²), then times in one run:
 
 1. the bare decode: laspy + lazrs (``LazBackend.LazrsParallel``), all points;
-2. the chain: tile index -> tile-points pass (points near outlines only, as
-   ``tile-points --outlines``) -> per tile read + clean(outlier)
+2. the chain: tile index -> tile-points pass (points near outlines only, on 2
+   worker processes, as ``tile-points --outlines --workers 2``) -> per tile read
+   + clean(outlier)
    + clip + lift, with the tiles run on 2 worker processes as
    ``snakemake --cores 2`` would (the 2D central lines are computed once
    beforehand and timed on their own line);
@@ -38,6 +39,8 @@ from oysterflow.centerline import centerlines
 from oysterflow.clean import Cleaning
 from oysterflow.lift import Lifting, lift_shells
 from oysterflow.outlines import read_outlines
+
+WORKERS = 1
 
 
 def make_reef(work: Path, n_shells: int, density: float) -> Path:
@@ -84,7 +87,7 @@ def chain(work: Path, tile_size: float, lines) -> dict:
     t0 = time.perf_counter()
     files, transforms = pointcloud.check_cloud([work / "cloud.laz"], outlines.crs)
     counts = tiling.write_tile_points(files, transforms, tiles, work / "tiles",
-                                      outlines=outlines)
+                                      outlines=outlines, workers=WORKERS)
     t["tile-points"] = time.perf_counter() - t0
     where = {v: i for i, v in enumerate(outlines.ids.tolist())}
     jobs = []
@@ -186,10 +189,10 @@ def main():
                               "--out-dir", str(work / "rss-tiles")])
         print(f"peak RSS tile-points: {rss:.2f} GB ({wall:.1f} s)")
         index, _ = tiling.read_index(idx)
-        sizes = {name: (work / "rss-tiles" / f"{name}.xyz").stat().st_size
+        sizes = {name: tiling.count_points(work / "rss-tiles" / f"{name}.xyz")
                  for name in index["tile"]}
         big = max(sizes, key=sizes.get)
-        n_big = (sizes[big] - tiling.HEADER) // 24
+        n_big = sizes[big]
         _, start = measured([*exe, "tile", "--help"])
         for mode in ("outlier", "none"):
             rss, wall = measured([*exe, "tile", big, "--tiles", str(idx), "--outlines",

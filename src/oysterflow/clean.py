@@ -62,6 +62,8 @@ class Cleaning:
 
 
 STATS_SAMPLE = 500  # points that estimate the mean and spread of kNN distances
+# A tree queried a few hundred times is built faster unbalanced (same neighbours).
+FAST_BUILD = {"balanced_tree": False, "compact_nodes": False}
 
 
 class OutlierTest:
@@ -84,7 +86,7 @@ class OutlierTest:
 
     def __init__(self, xyz: np.ndarray, k: int = 8, std_ratio: float = 2.0):
         self.xyz, self.k = xyz, k
-        self.tree = cKDTree(xyz) if len(xyz) > k else None
+        self.tree = cKDTree(xyz, **FAST_BUILD) if len(xyz) > k else None
         if self.tree is not None:
             sample = self.mean_distance(np.arange(0, len(xyz),
                                                   -(-len(xyz) // STATS_SAMPLE)))

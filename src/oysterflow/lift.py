@@ -25,7 +25,7 @@ import shapely
 from scipy.ndimage import median_filter
 from scipy.spatial import cKDTree
 
-from oysterflow.clean import Cleaning, OutlierTest, clean
+from oysterflow.clean import FAST_BUILD, Cleaning, OutlierTest, clean
 from oysterflow.clip import CellIndex
 
 
@@ -119,7 +119,7 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
     nodes = densify(line, lifting.step)
     if len(xyz) == 0:
         return None, 0, 0, np.nan
-    plan = cKDTree(xyz[:, :2])
+    plan = cKDTree(xyz[:, :2], **FAST_BUILD)
     if outliers is None:
         distance, nearest = plan.query(nodes)
     else:

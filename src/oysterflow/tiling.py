@@ -19,8 +19,9 @@ incremental re-run touches only the tiles whose outlines changed.
   attributes, halo); the workflow re-runs a tile only when it changes.
 
 Tile points are stored as ``<tile>.xyz``: a 64-byte header (magic
-``OYSTXYZ2``, point count) followed by one block per chunk of the pass (a
-uint64 count, then the float64 x, y and z columns), bit-identical to the
+``OYSTXYZ3``, point count) followed by one block per chunk of the pass (a
+64-byte header, then the x, y and z columns: raw LAS int32 values with their
+scales and offsets, or float64 for a reprojected cloud), bit-identical to the
 decoded LAS coordinates whatever the grid. Files are appended chunk by chunk
 and renamed into place only when the pass has finished, so a killed pass
 leaves no partial tile.
@@ -41,9 +42,10 @@ from oysterflow.errors import OysterflowError
 
 DEFAULT_TILE_SIZE = 3.0  # m; ~1.1 GB peak RSS per tile at 150 points/cm² (docs/pointcloud.md)
 DEFAULT_MARGIN = 0.05
-MAGIC = b"OYSTXYZ2"
+MAGIC = b"OYSTXYZ3"
 HEADER = 64
 _HALO = ("halo_xmin", "halo_ymin", "halo_xmax", "halo_ymax")
+_BLOCK = struct.Struct("<2Q3d3d")  # points, raw int32 columns?, scales, offsets
 SNAP = 300  # routing cells per tile side (1 cm at 3 m tiles)
 MAX_ROUTING_CELLS = 60_000_000  # ~0.25 GB per table layer; 0.05 km² at 3 m tiles
 
@@ -250,9 +252,10 @@ class TileRouter:
                     layers.append(np.full((self.nx, self.ny), -1, dtype=np.int32))
                 layers[m][xs, ys][(depth == m) & used] = t
             depth += used
-        self.count = count.ravel()
-        self.layers = [layer.ravel() for layer in layers]
         self.n_tiles = len(tiles["tile"])
+        self.layers = [layer.ravel() for layer in layers]
+        if self.layers:  # a cell held by several halos says so in its first layer
+            self.layers[0][count.ravel() > 1] += self.n_tiles
 
     def _touched(self, outlines, ids, x0, y0, x1, y1):
         """Cells of a halo (cell range x0..x1, y0..y1) touching the tile's outlines."""
@@ -300,7 +303,7 @@ class TileRouter:
             q = np.multiply(raw, scale / self.cell)
             q += (offset - o) / self.cell - q0
             np.clip(q, 0, n - 1, out=q)  # clamped to the empty ring, then truncation is floor
-            q = q.astype(np.int64)
+            q = q.astype(np.int32)  # nx * ny <= MAX_ROUTING_CELLS < 2**31
             if cell is None:
                 cell = q
                 cell *= self.ny
@@ -309,10 +312,16 @@ class TileRouter:
         return cell
 
     def _route_cells(self, cell: np.ndarray):
+        if not self.layers:
+            empty = np.empty(0, dtype=np.int64)
+            return empty, empty
         own = self.layers[0][cell]
-        points = [np.flatnonzero(own >= 0)]
-        rows = [own[points[0]]]
-        shared = np.flatnonzero(self.count[cell] > 1)
+        points = np.flatnonzero(own >= 0)
+        rows = own[points]
+        many = rows >= self.n_tiles
+        rows[many] -= self.n_tiles
+        points, rows = [points], [rows]
+        shared = points[0][many]
         for layer in self.layers[1:]:
             t = layer[cell[shared]]
             points.append(shared[t >= 0])
@@ -405,11 +414,12 @@ def _pass_share(router, files, transforms, chunk_size, report, share, paths, lab
     done = 0
     for i, start, stop in share:
         for records, scales, offsets in iter_records(files[i].path, chunk_size, start, stop):
-            xyz, rows = _routed(router, records, scales, offsets, transforms[i])
-            for t, block in _by_tile(xyz, rows, len(paths)):
+            columns, rows, scales, offsets = _routed(router, records, scales, offsets,
+                                                     transforms[i])
+            for t, block in _by_tile(columns, rows, len(paths)):
                 with open(paths[t], "ab") as out:
-                    _write_block(out, block)
-                counts[t] += len(block)
+                    _write_block(out, block, scales, offsets)
+                counts[t] += block.shape[1]
             done += len(records)
             if report is not None:
                 report(f"tile-points: {done:,} / {todo:,} points{label} read "
@@ -453,19 +463,25 @@ def _join_parts(parts, count):
 
 
 def _routed(router, records, scales, offsets, transform):
-    """Coordinates of the routed points of a chunk of raw records and their tile
-    rows, sorted by tile. Without a CRS transform the raw integers are routed,
-    and only the routed points are turned into coordinates."""
+    """The routed points of a chunk of raw records as ``(3, m)`` columns, with
+    their tile rows, sorted by tile, and the scales and offsets that make the
+    columns coordinates. Without a CRS transform the raw integers are routed
+    and stored as they are; reprojected points are stored as float64 (scale 1,
+    offset 0)."""
     from oysterflow.pointcloud import coordinates
 
     if transform is None:
         idx, rows = router.route(records["X"], records["Y"], scales, offsets)
         order = _tile_order(rows, router.n_tiles)
-        return coordinates(records, scales, offsets, idx[order]), rows[order]
+        idx = idx[order]
+        columns = np.empty((3, len(idx)), dtype=np.int32)
+        for k, name in enumerate("XYZ"):
+            np.take(records[name], idx, out=columns[k])
+        return columns, rows[order], scales, offsets
     xyz = transform(coordinates(records, scales, offsets))
     idx, rows = router.route(xyz[:, 0], xyz[:, 1])
     order = _tile_order(rows, router.n_tiles)
-    return xyz[idx[order]], rows[order]
+    return np.ascontiguousarray(xyz[idx[order]].T), rows[order], (1.0,) * 3, (0.0,) * 3
 
 
 def _tile_order(rows, n_tiles):
@@ -473,11 +489,11 @@ def _tile_order(rows, n_tiles):
     return np.argsort(rows.astype(np.uint16) if n_tiles <= 65535 else rows, kind="stable")
 
 
-def _by_tile(xyz, rows, n_tiles):
-    """``(tile_row, points)`` for each tile present in ``rows`` (sorted)."""
+def _by_tile(columns, rows, n_tiles):
+    """``(tile_row, columns)`` for each tile present in ``rows`` (sorted)."""
     cuts = np.searchsorted(rows, np.arange(n_tiles + 1))
     for t in np.flatnonzero(np.diff(cuts)):
-        yield int(t), xyz[cuts[t]:cuts[t + 1]]
+        yield int(t), columns[:, cuts[t]:cuts[t + 1]]
 
 
 def _write_header(path, count, update=False):
@@ -487,11 +503,14 @@ def _write_header(path, count, update=False):
         f.write(raw)
 
 
-def _write_block(f, xyz):
-    """Append one block: uint64 count, then the x, y and z columns (float64)."""
-    f.write(struct.pack("<Q", len(xyz)))
-    for k in range(3):
-        f.write(np.ascontiguousarray(xyz[:, k], dtype=np.float64))
+def _write_block(f, columns, scales=(1.0,) * 3, offsets=(0.0,) * 3):
+    """Append one block: a 64-byte header (count, column type, scales, offsets),
+    then the x, y and z columns, raw LAS int32 or float64; coordinates are
+    ``column * scale + offset``."""
+    raw = columns.dtype == np.int32
+    f.write(_BLOCK.pack(columns.shape[1], raw, *scales, *offsets))
+    for column in columns:
+        f.write(np.ascontiguousarray(column, dtype=np.int32 if raw else np.float64))
 
 
 def write_points(path, xyz: np.ndarray) -> None:
@@ -502,7 +521,7 @@ def write_points(path, xyz: np.ndarray) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     _write_header(tmp, len(xyz))
     with open(tmp, "ab") as f:
-        _write_block(f, xyz)
+        _write_block(f, xyz.T)
     os.replace(tmp, path)
 
 
@@ -536,7 +555,7 @@ def read_points(path) -> np.ndarray:
             if len(head) < HEADER or head[:8] != MAGIC:
                 raise OysterflowError(f"{path} is not an oysterflow tile-points file")
             (count,) = struct.unpack_from("<Q", head, 8)
-            if 24 * count > path.stat().st_size:
+            if 12 * count > path.stat().st_size:  # int32 columns: 12 bytes a point
                 raise OysterflowError(f"{path}: truncated tile-points file (it declares "
                                       f"{count} points)")
             return _read_blocks(f, path, count).T
@@ -548,15 +567,28 @@ def _read_blocks(f, path, count) -> np.ndarray:
     """The blocks of a tile-points file, read straight into one ``(3, count)`` array."""
     out = np.empty((3, count))
     done = 0
-    while raw := f.read(8):
-        (n,) = struct.unpack("<Q", raw)
-        if done + n > count or any(f.readinto(out[k, done:done + n]) != 8 * n for k in range(3)):
+    while len(head := f.read(_BLOCK.size)) == _BLOCK.size:
+        n, raw, *scale_offset = _BLOCK.unpack(head)
+        if done + n > count or not _read_columns(f, out[:, done:done + n], raw, scale_offset):
             break
         done += n
-    if done != count or raw:
+    if done != count or head:
         raise OysterflowError(f"{path}: truncated or damaged tile-points file ({done} of "
                               f"{count} points readable)")
     return out
+
+
+def _read_columns(f, out, raw, scale_offset) -> bool:
+    """Fill ``out`` (3, n) from the columns of one block; False when the file ends early."""
+    buffer = np.empty(out.shape[1], dtype=np.int32) if raw else None
+    for k in range(3):
+        target = buffer if raw else out[k]
+        if f.readinto(target) != target.nbytes:
+            return False
+        if raw:  # laspy's coordinates: X * scale + offset
+            np.multiply(buffer, scale_offset[k], out=out[k])
+            out[k] += scale_offset[3 + k]
+    return True
 
 
 def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",
