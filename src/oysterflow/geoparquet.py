@@ -64,7 +64,7 @@ def write(path, columns: dict, geometry, crs=None, geometry_column: str = "geome
     """
     geometry = np.asarray(geometry, dtype=object)
     arrays = {name: _to_arrow(values) for name, values in columns.items()}
-    arrays[geometry_column] = pa.array(shapely.to_wkb(geometry, flavor="iso"), type=pa.binary())
+    arrays[geometry_column] = _to_arrow(shapely.to_wkb(geometry, flavor="iso"), binary=True)
     table = pa.table(arrays)
     present = geometry[~shapely.is_missing(geometry)]
     column_meta = {
@@ -89,13 +89,36 @@ def write_table(path, table: pa.Table) -> None:
     os.replace(tmp, path)
 
 
-def _to_arrow(values):
+def _to_arrow(values, binary=False):
+    """An Arrow array of a numpy column, built from its buffers: zero copy for
+    numbers, and never through ``pa.array``, which loads pandas (0.3 s) to check
+    whether its input is a pandas object."""
     if isinstance(values, pa.Array | pa.ChunkedArray):
         return values
     values = np.asarray(values)
-    if values.dtype == object:
-        return pa.array(values.tolist())
-    return pa.array(values)
+    if values.dtype.kind in "iuf":
+        values = np.ascontiguousarray(values)
+        return pa.Array.from_buffers(pa.from_numpy_dtype(values.dtype), len(values),
+                                     [None, pa.py_buffer(values)])
+    if values.dtype.kind == "b":
+        return pa.Array.from_buffers(pa.bool_(), len(values),
+                                     [None, pa.py_buffer(np.packbits(values, bitorder="little"))])
+    if values.dtype.kind in "OSU" and all(v is None or isinstance(v, str | bytes)
+                                          for v in values.tolist()):
+        return _variable_width(values.tolist(), binary)
+    return pa.array(values.tolist())
+
+
+def _variable_width(items, binary):
+    """Arrow string (or binary) array of str/bytes items, None for null."""
+    encoded = [b"" if v is None else v if isinstance(v, bytes) else v.encode() for v in items]
+    valid = np.array([v is not None for v in items], dtype=bool)
+    offsets = np.zeros(len(items) + 1, dtype=np.int64)
+    np.cumsum([len(v) for v in encoded], out=offsets[1:])
+    bitmap = None if valid.all() else pa.py_buffer(np.packbits(valid, bitorder="little"))
+    kind = pa.large_binary() if binary else pa.large_string()
+    return pa.Array.from_buffers(kind, len(items), [bitmap, pa.py_buffer(offsets),
+                                                    pa.py_buffer(b"".join(encoded))])
 
 
 def read(path, geometry_column: str | None = None):

@@ -14,6 +14,7 @@ Feature-level problems never stop a run: each feature gets a ``status``
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +24,8 @@ import shapely
 from oysterflow.errors import OysterflowError
 
 ID_CANDIDATES = ("shell_id", "id", "fid")
+# The command line sets this: pyogrio is then imported without geopandas (see _pyogrio).
+LEAN_IMPORT = False
 
 # Below this isoperimetric quotient (4*pi*A/P^2; a circle is 1, a 10:1 ellipse
 # about 0.3) an outline is a sliver, not a shell.
@@ -178,8 +181,7 @@ def _read_features(path, layer, what, bbox=None):
             near = shapely.intersects(shapely.envelope(geometry), shapely.box(*bbox))
             geometry, columns = geometry[near], [c[near] for c in columns]
         return meta, None, geometry, columns
-    import pyogrio
-
+    pyogrio = _pyogrio()
     try:
         meta, fids, wkb, field_data = pyogrio.raw.read(
             path, layer=layer, return_fids=True, bbox=None if bbox is None else tuple(bbox))
@@ -188,6 +190,23 @@ def _read_features(path, layer, what, bbox=None):
     except pyogrio.errors.DataSourceError as exc:
         raise OysterflowError(f"cannot read {what} from {path}: {exc}") from None
     return meta, fids, shapely.from_wkb(wkb), field_data
+
+
+def _pyogrio():
+    """The pyogrio module; with :data:`LEAN_IMPORT`, imported without its geopandas and
+    pandas support, which it loads whenever they are installed (0.35 s of a command's
+    start-up) and oysterflow, using the raw API only, never needs."""
+    if LEAN_IMPORT and "pyogrio" not in sys.modules:
+        hidden = [name for name in ("geopandas", "pandas") if name not in sys.modules]
+        sys.modules.update(dict.fromkeys(hidden))  # None: importing them fails
+        try:
+            import pyogrio
+        finally:
+            for name in hidden:
+                del sys.modules[name]
+    import pyogrio
+
+    return pyogrio
 
 
 def _ids(values, fids, meta, id_field, path):
@@ -337,8 +356,6 @@ def _largest_polygon(geom):
 def write_vector(path, geometries, fields: dict, crs=None, layer=None) -> None:
     """Write geometries and attribute columns to any vector format GDAL writes
     (by extension: .gpkg, .shp, .geojson, .fgb, ...)."""
-    import pyogrio
-
     geometries = np.asarray(geometries, dtype=object)
     kinds = {g.geom_type for g in geometries if g is not None}
     geometry_type = kinds.pop() if len(kinds) == 1 else "Unknown"
@@ -347,7 +364,7 @@ def write_vector(path, geometries, fields: dict, crs=None, layer=None) -> None:
         from pyproj import CRS
 
         crs_wkt = CRS.from_user_input(crs).to_wkt()
-    pyogrio.raw.write(
+    _pyogrio().raw.write(
         str(path),
         geometry=shapely.to_wkb(geometries),
         field_data=[np.asarray(v) for v in fields.values()],

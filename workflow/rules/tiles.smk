@@ -13,7 +13,7 @@
 #
 # The tiling pass (LAS/LAZ only) depends on the index by modification time: a
 # tile whose halo grew needs its new points, so the pass runs again whenever
-# the index changes. COPC input needs no pass: each tile reads its own bounds.
+# the index changes. It writes only the points near an outline (--outlines). COPC input needs no pass: each tile reads its own bounds.
 
 
 rule tiles:
@@ -41,10 +41,12 @@ rule tile_points:
     input:
         points=POINTS,
         tiles=TILE_INDEX,
+        outlines=OUTLINES,
     output:
         directory(f"{TILES_DIR}/points"),
     params:
         crs_options=crs_options(),
+        outline_options=outline_options(),
     log:
         "logs/tile_points.log",
     threads: 1
@@ -55,6 +57,7 @@ rule tile_points:
         runtime=120,
     shell:
         "oysterflow tile-points {input.points} --tiles {input.tiles} --out-dir {output}"
+        " --outlines {input.outlines} {params.outline_options} --workers {threads}"
         " {params.crs_options} > {log} 2>&1"
 
 

@@ -62,6 +62,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     module = importlib.import_module(f"oysterflow.cli.{COMMANDS[args.command][0]}")
+    from oysterflow import outlines
+
+    outlines.LEAN_IMPORT = True  # this process uses pyogrio's raw API only
     try:
         return module.run(args) or 0
     except OysterflowError as exc:

@@ -41,11 +41,11 @@ def add_arguments(parser):
 
 def write_vector(path, geometry, fields: dict, crs, geometry_type):
     """Write a one-layer GeoPackage atomically."""
-    import pyogrio.raw
+    from oysterflow.outlines import _pyogrio
 
     path = Path(path)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.gpkg")
-    pyogrio.raw.write(tmp, shapely.to_wkb(geometry), [np.asarray(v) for v in fields.values()],
+    _pyogrio().raw.write(tmp, shapely.to_wkb(geometry), [np.asarray(v) for v in fields.values()],
                       list(fields), layer=path.stem, driver="GPKG",
                       geometry_type=geometry_type, crs=crs)
     os.replace(tmp, path)
