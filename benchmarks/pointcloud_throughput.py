@@ -4,14 +4,14 @@ Generates (once, cached in --work-dir) a synthetic reef cloud of at least
 2e7 points at the Stetten density (150 points/cm²), then times in one run:
 
 1. the bare decode: laspy + lazrs (``LazBackend.LazrsParallel``), all points;
-2. the chain: tile index -> tile-points pass (points near outlines only, on 2
-   worker processes, as ``tile-points --outlines --workers 2``) -> per tile read
+2. the chain: tile index -> tile-points pass (points near outlines only, as
+   the workflow's ``tile-points --outlines --workers 1``) -> per tile read
    + clean(outlier)
    + clip + lift, with the tiles run on 2 worker processes as
    ``snakemake --cores 2`` would (the 2D central lines are computed once
    beforehand and timed on their own line);
 
-each twice, keeping the best run of each (the machine may be shared);
+each three times, keeping the best run of each (the machine may be shared);
 3. the Poisson cleaning on a sample of shells, extrapolated to all shells.
 
 It prints the chain / decode ratio (target <= 1.5) and, with --rss, runs the
@@ -40,7 +40,7 @@ from oysterflow.clean import Cleaning
 from oysterflow.lift import Lifting, lift_shells
 from oysterflow.outlines import read_outlines
 
-WORKERS = 1
+WORKERS = 1  # processes of the tiling pass, as the workflow runs it
 
 
 def make_reef(work: Path, n_shells: int, density: float) -> Path:
@@ -147,10 +147,10 @@ def main():
     t0 = time.perf_counter()
     lines = centerlines(outlines.polygons)["geometry"]
     t_lines = time.perf_counter() - t0
-    # The machine may be shared: decode and chain alternate, twice, and the best
+    # The machine may be shared: decode and chain alternate, three times, and the best
     # wall time and the best CPU time (all threads and worker processes) of each count.
     runs = {"decode": [], "chain": []}
-    for _ in range(2):
+    for _ in range(3):
         c0 = _cpu()
         decode_wall, n = bare_decode(work / "cloud.laz")
         runs["decode"].append((decode_wall, _cpu() - c0, None))
