@@ -427,7 +427,7 @@ def _pass_share(router, files, transforms, chunk_size, report, share, paths, lab
     return counts
 
 
-_WORKER = {}
+_WORKER = {}  # what each worker process gets once: the routing table is large
 
 
 def _start_worker(*state):

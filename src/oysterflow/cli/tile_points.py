@@ -9,7 +9,6 @@ the pass has finished. COPC input needs no such pass: give the COPC file to
 
 from __future__ import annotations
 
-import os
 import time
 
 from oysterflow.errors import OysterflowError
@@ -28,9 +27,9 @@ def add_arguments(parser):
     parser.add_argument("--outlines", default=None,
                         help="the outline file of the index: write only the points near an "
                         "outline (every point a shell can use) instead of whole halos")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
-                        help="processes sharing the pass, each decoding a share of the points "
-                        "(default: %(default)s)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes sharing the pass, each decoding a share of the points; "
+                        "for machines with cores to spare (default: %(default)s)")
     parser.add_argument("--layer", default=None, help="layer of --outlines")
     parser.add_argument("--id-field", default=None, help="id field of --outlines")
 
