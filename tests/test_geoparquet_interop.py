@@ -47,3 +47,21 @@ def test_duckdb_spatial_reads_geometry(lines):
     assert rows[0][1] == "LINESTRING"
     assert rows[0][2] == pytest.approx(s["true_line"][0].length)
     assert rows[2][1] is None
+
+
+def test_columns_round_trip_with_their_types_and_nulls(tmp_path):
+    columns = {
+        "n": np.array([3, -1, 7], dtype=np.int64),
+        "x": np.array([0.5, np.nan, 2.25]),
+        "ok": np.array([True, False, True]),
+        "note": np.array(["a", None, "ünï"], dtype=object),
+        "raw": np.array([b"\x00\x01", b"", None], dtype=object),
+    }
+    geometry = np.array([shapely.Point(0, 0), None, shapely.LineString([(0, 0), (1, 1)])])
+    geoparquet.write(tmp_path / "t.parquet", columns, geometry, crs="EPSG:25833")
+    table, back, crs = geoparquet.read(tmp_path / "t.parquet")
+    got = table.to_pydict()
+    assert got["n"] == [3, -1, 7] and got["ok"] == [True, False, True]
+    assert got["x"][0] == 0.5 and np.isnan(got["x"][1]) and got["x"][2] == 2.25
+    assert got["note"] == ["a", None, "ünï"] and got["raw"] == [b"\x00\x01", b"", None]
+    assert back[1] is None and back[2].equals(geometry[2]) and crs.to_epsg() == 25833
