@@ -64,7 +64,8 @@ def write(path, columns: dict, geometry, crs=None, geometry_column: str = "geome
     """
     geometry = np.asarray(geometry, dtype=object)
     arrays = {name: _to_arrow(values) for name, values in columns.items()}
-    arrays[geometry_column] = _to_arrow(shapely.to_wkb(geometry, flavor="iso"), binary=True)
+    arrays[geometry_column] = _variable_width(shapely.to_wkb(geometry, flavor="iso").tolist(),
+                                              binary=True)
     table = pa.table(arrays)
     present = geometry[~shapely.is_missing(geometry)]
     column_meta = {
@@ -89,10 +90,10 @@ def write_table(path, table: pa.Table) -> None:
     os.replace(tmp, path)
 
 
-def _to_arrow(values, binary=False):
+def _to_arrow(values):
     """An Arrow array of a numpy column, built from its buffers: zero copy for
-    numbers, and never through ``pa.array``, which loads pandas (0.3 s) to check
-    whether its input is a pandas object."""
+    numbers, and never through ``pa.array`` for numbers, flags and text, as it
+    loads pandas (0.3 s) to check whether its input is a pandas object."""
     if isinstance(values, pa.Array | pa.ChunkedArray):
         return values
     values = np.asarray(values)
@@ -103,10 +104,11 @@ def _to_arrow(values, binary=False):
     if values.dtype.kind == "b":
         return pa.Array.from_buffers(pa.bool_(), len(values),
                                      [None, pa.py_buffer(np.packbits(values, bitorder="little"))])
-    if values.dtype.kind in "OSU" and all(v is None or isinstance(v, str | bytes)
-                                          for v in values.tolist()):
-        return _variable_width(values.tolist(), binary)
-    return pa.array(values.tolist())
+    items = values.tolist()
+    kinds = {type(v) for v in items if v is not None}
+    if kinds <= {str} or kinds == {bytes}:
+        return _variable_width(items, binary=kinds == {bytes})
+    return pa.array(items)
 
 
 def _variable_width(items, binary):
