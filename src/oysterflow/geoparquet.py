@@ -117,10 +117,13 @@ def _variable_width(items, binary):
     valid = np.array([v is not None for v in items], dtype=bool)
     offsets = np.zeros(len(items) + 1, dtype=np.int64)
     np.cumsum([len(v) for v in encoded], out=offsets[1:])
+    small = offsets[-1] < 2**31  # 32-bit offsets, as most readers expect
+    kind = ((pa.binary() if small else pa.large_binary()) if binary
+            else (pa.string() if small else pa.large_string()))
     bitmap = None if valid.all() else pa.py_buffer(np.packbits(valid, bitorder="little"))
-    kind = pa.large_binary() if binary else pa.large_string()
-    return pa.Array.from_buffers(kind, len(items), [bitmap, pa.py_buffer(offsets),
-                                                    pa.py_buffer(b"".join(encoded))])
+    return pa.Array.from_buffers(kind, len(items), [
+        bitmap, pa.py_buffer(offsets.astype(np.int32) if small else offsets),
+        pa.py_buffer(b"".join(encoded))])
 
 
 def read(path, geometry_column: str | None = None):
