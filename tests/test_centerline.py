@@ -74,6 +74,41 @@ def test_broad_shells_keep_their_axis_ends(broad):
     assert share_within(out["geometry"], truths, 0.03) >= 0.999
 
 
+# Outlines (0.1 mm, relative to their first vertex) and true central lines of
+# two generated shells whose longest path ran into a lobe beside a broad hinge:
+# the lobe reached about as far from a junction at 46-54% of the length as the
+# hinge tip did, beyond the 30% the continuity rule inspects, and the line
+# missed the hinge tip by 5.6 and 11.5 cm.
+LOBED = [
+    ([0, 0, -65, 150, -79, 316, -82, 483, -88, 649, -31, 802, 79, 928, 173, 1065, 271, 1200, 381,
+      1325, 504, 1437, 650, 1517, 810, 1562, 976, 1566, 1139, 1531, 1288, 1459, 1417, 1353, 1512,
+      1226, 1577, 1080, 1606, 924, 1599, 765, 1556, 611, 1480, 472, 1374, 353, 1252, 250, 1121,
+      159, 983, 79, 841, 6, 722, -99, 602, -193, 446, -161, 295, -110, 141, -70],
+     [0, 0, 1417, 1353]),
+    ([0, 0, -83, 126, -125, 272, -147, 423, -153, 576, -144, 728, -124, 880, -93, 1029, -52, 1176,
+      -1, 1320, 58, 1460, 126, 1597, 201, 1730, 283, 1859, 373, 1982, 469, 2101, 571, 2214, 680,
+      2321, 801, 2415, 933, 2491, 1074, 2548, 1222, 2584, 1374, 2600, 1526, 2595, 1676, 2568, 1821,
+      2521, 1958, 2454, 2085, 2368, 2198, 2266, 2298, 2145, 2380, 2011, 2442, 1867, 2482, 1716,
+      2501, 1560, 2497, 1403, 2471, 1249, 2423, 1100, 2354, 959, 2265, 829, 2159, 714, 2043, 608,
+      1921, 509, 1796, 415, 1667, 325, 1544, 227, 1456, 99, 1419, -53, 1368, -200, 1221, -235,
+      1068, -201, 917, -157, 765, -118, 610, -93, 453, -89, 296, -85, 141, -65],
+     [0, 0, 258, 299, 520, 594, 789, 883, 1064, 1167, 1344, 1445, 1629, 1719, 1913, 1992, 2198,
+      2266]),
+]
+
+
+@pytest.mark.parametrize("ring, true_line", LOBED)
+def test_path_leaves_a_lobe_beside_the_hinge_for_the_axis(ring, true_line):
+    outline = shapely.Polygon(np.reshape(ring, (-1, 2)) / 1e4)
+    truth = shapely.LineString(np.reshape(true_line, (-1, 2)) / 1e4)
+    out = centerlines([outline, outline], lobe_tolerance=0.15)
+    off = centerlines([outline], lobe_tolerance=0.0)
+    assert shapely.hausdorff_distance(off["geometry"][0], truth) > 0.05
+    assert shapely.hausdorff_distance(out["geometry"][0], truth) < 0.003
+    assert out["length_2d"][0] == pytest.approx(truth.length, rel=0.003)
+    assert shapely.equals_exact(out["geometry"][0], out["geometry"][1], 1e-9)  # two rows re-routed
+
+
 def test_hinge_end_is_found(reef):
     shells, out = reef
     start = shapely.get_point(out["geometry"], 0)

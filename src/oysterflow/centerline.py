@@ -9,6 +9,8 @@ Implements steps 1-5 of Djuricic et al. (2016), section 2.3:
    where their triangles share an edge, form a tree (the medial axis);
 3. the longest path of that tree is the raw central line; the tree is swept
    twice, which on a tree equals the paper's Dijkstra between all leaves;
+   a path that turns into a lobe of the outline beyond 30% of its length,
+   where a straighter side branch reaches about as far, takes that branch;
 4. each end is extended to the outline, under the continuity rules: a
    junction within 30% of the line's length from the end (beyond 70% from the
    other end) whose opening angle is under 155 degrees marks a branch into a
@@ -79,6 +81,17 @@ class Params:
         End nodes inspected for such covered discs.
     fit_share : float
         Share of the line's length used for the line fit that extends an end.
+    lobe_tolerance : float
+        The path is re-routed at a junction farther than ``junction_share``
+        of its length from an end, where it turns into a corner (opening
+        angle under ``max_opening_angle``), if the junction's side branch
+        (in the unpruned tree) runs on straighter and its farthest disc
+        reaches at least ``1 - lobe_tolerance`` times as far from the
+        junction's centre as the disc at the path's end does: that end then
+        lies in a lobe of the outline (a lamella beside a broad hinge), and
+        the side branch is the shell's axis. On generated shells the axis
+        reaches 0.94-1.02 times as far as such a lobe, and no side branch
+        of a correct path passes both tests; 0 turns this off.
     max_extension : float
         An extension longer than this many inscribed radii at its start means
         the fit ran along the shell, not to the margin; the end then falls
@@ -96,6 +109,7 @@ class Params:
     prune_passes: int = 2
     junction_share: float = 0.30
     max_opening_angle: float = 155.0
+    lobe_tolerance: float = 0.15
     cover_tolerance: float = 0.02
     cover_depth: int = 12
     fit_share: float = 0.10
@@ -170,11 +184,14 @@ def _batch(polygons, p: Params):
                                         - nodes[:, None], -1, 0))
     keep = prune_spurs(tri, nodes, radius, p)
     path, n_nodes = longest_paths(tri, radius, keep)
+    P, R, D, cum = _path_values(path, n_nodes, nodes, radius, tri["degree"])
+    changed, path, n_nodes = reroute_lobes(tri, nodes, radius, path, n_nodes, P, R, D, cum,
+                                           p)
+    if len(changed):
+        values = _path_values(path[changed], n_nodes[changed], nodes, radius, tri["degree"])
+        P, R, D, cum = (_set_rows(a, changed, b) for a, b in zip((P, R, D, cum), values,
+                                                                   strict=True))
     ok = n_nodes >= 2
-    P = _gather(nodes, path, n_nodes)
-    R = _gather(radius[:, None], path, n_nodes)[..., 0]
-    D = _gather(tri["degree"][:, None].astype(float), path, n_nodes)[..., 0]
-    cum = _arclength(P)
     head, tail, hinge_first = _orient(cum, R, n_nodes, p)
     ext_a = extend_end(P, R, D, cum, n_nodes, rings, source, p)
     rev = _reverse(np.concatenate([P, R[..., None], D[..., None]], axis=-1), n_nodes)
@@ -450,6 +467,133 @@ def longest_paths(tri, radius, keep=None):
     return path, (path >= 0).sum(axis=1)
 
 
+def reroute_lobes(tri, nodes, radius, path, n_nodes, P, R, D, cum, p: Params):
+    """Re-route paths that end in a lobe of the outline instead of the axis.
+
+    Where the longest path turns into a corner (opening angle under
+    ``p.max_opening_angle``) at a junction of the unpruned tree that lies
+    farther than ``p.junction_share`` of its length from the nearer end, and
+    the junction's side branch runs on straighter (the angle between its
+    farthest disc and the other end, seen from the junction, is wider) and
+    reaches within ``p.lobe_tolerance`` as far as that end (each measured as
+    the distance from the junction's centre to the far edge of the disc),
+    the side branch replaces the path's end part. Reach is measured in a
+    straight line, as the pruning's disc test does: the tree distance that
+    picks the longest path favours a branch that curves into a lobe.
+    The paper's continuity rule, which cuts a path back to such a junction
+    and extends it by a straight line, only applies within 30% of the ends;
+    beyond that the straight line would stand in for too much of the shell.
+
+    ``P``, ``R``, ``D`` and ``cum`` are the points, inscribed radii, tree
+    degrees and arc lengths along the paths (:func:`_path_values`).
+
+    Returns
+    -------
+    changed : ndarray of int
+        The re-routed rows.
+    path, n_nodes
+        As from :func:`longest_paths`, with those rows replaced.
+    """
+    none = np.zeros(0, dtype=np.int64)
+    if p.lobe_tolerance <= 0 or not len(path):
+        return none, path, n_nodes
+    S, K = path.shape
+    total = cum[:, -1]
+    k = np.arange(K)[None, :]
+    rows, cols = np.nonzero((D == 3) & (k > 0) & (k < n_nodes[:, None] - 1))
+    junction = path[rows, cols]
+    centre = nodes[junction]
+
+    def reach(v):
+        return np.hypot(*(nodes[v] - centre).T) + radius[v]
+
+    # the side branch competes with the end part that reaches less far, and
+    # only where that part is longer than the continuity rule's share
+    first, last = path[rows, 0], path[rows, n_nodes[rows] - 1]
+    tail = reach(last) < reach(first)
+    part = np.where(tail, total[rows] - cum[rows, cols], cum[rows, cols])
+    far = part >= p.junction_share * total[rows]
+    rows, cols, junction, centre, tail = rows[far], cols[far], junction[far], centre[far], tail[far]
+    if not len(rows):
+        return none, path, n_nodes
+    # opening angles on the few paths concerned only
+    sub, at = np.unique(rows, return_inverse=True)
+    corner = _opening_angle(P[sub], R[sub], cum[sub], at, cols) < p.max_opening_angle
+    nbr = tri["neighbors"][junction]
+    on_path = (nbr == path[rows, cols - 1][:, None]) | (nbr == path[rows, cols + 1][:, None])
+    side = np.where(on_path | (nbr < 0), -1, nbr).max(axis=1)
+    ok = corner & (side >= 0)
+    if not ok.any():
+        return none, path, n_nodes
+    rows, cols, junction, centre, tail, side = (a[ok] for a in (rows, cols, junction, centre,
+                                                                 tail, side))
+
+    def angle(u, v):
+        a, b = nodes[u] - centre, nodes[v] - centre
+        cos = np.einsum("nd,nd->n", a, b) / np.maximum(
+            np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+        return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+    first, last = path[rows, 0], path[rows, n_nodes[rows] - 1]
+    end, other = np.where(tail, last, first), np.where(tail, first, last)
+    leaf, side_reach, parent = _side_branches(tri["neighbors"], nodes, radius, path, junction,
+                                              side)
+    gain = angle(leaf, other) - angle(end, other)
+    swap = (side_reach >= (1 - p.lobe_tolerance) * reach(end)) & (gain > 0)
+    if not swap.any():
+        return none, path, n_nodes
+    # one re-routing per path: the straightest
+    order = np.lexsort((-gain[swap], rows[swap]))
+    pick = np.flatnonzero(swap)[order]
+    pick = pick[np.r_[True, rows[pick][1:] != rows[pick][:-1]]]
+    new = []
+    for i in pick:
+        branch = [leaf[i]]
+        while branch[-1] != side[i]:
+            branch.append(parent[branch[-1]])
+        keep = path[rows[i], : cols[i] + 1] if tail[i] else path[rows[i], cols[i]:n_nodes[rows[i]]]
+        new.append(np.r_[keep, branch[::-1]] if tail[i] else np.r_[branch, keep])
+    width = max(K, max(len(x) for x in new))
+    path = np.pad(path, ((0, 0), (0, width - K)), constant_values=-1)
+    n_nodes = n_nodes.copy()
+    for i, x in zip(pick, new, strict=True):
+        path[rows[i]] = -1
+        path[rows[i], : len(x)] = x
+        n_nodes[rows[i]] = len(x)
+    return rows[pick], path, n_nodes
+
+
+def _side_branches(nbr, nodes, radius, path, junction, side):
+    """Walk each junction's side branch (from its neighbour ``side``, not
+    crossing any path), all at once. Returns, per branch, the vertex whose
+    disc reaches farthest from the junction's centre, that reach, and the
+    parents of the walk (towards ``side``)."""
+    seen = np.zeros(len(nbr) + 1, dtype=bool)  # the extra slot takes the -1s
+    seen[-1] = True
+    seen[path[path >= 0]] = True
+    seen[side] = True
+    label = np.full(len(nbr), -1)
+    label[side] = np.arange(len(side))
+    parent = np.full(len(nbr), -1)
+    frontier, reached = side, [side]
+    while len(frontier):
+        dst = nbr[frontier].ravel()
+        new = ~seen[dst]
+        src = np.repeat(frontier, nbr.shape[1])[new]
+        dst = dst[new]
+        seen[dst] = True
+        parent[dst] = src
+        label[dst] = label[src]
+        frontier = dst
+        reached.append(dst)
+    reached = np.concatenate(reached)
+    owner = label[reached]
+    score = np.hypot(*(nodes[reached] - nodes[junction[owner]]).T) + radius[reached]
+    order = np.lexsort((score, owner))
+    top = order[np.r_[owner[order][1:] != owner[order][:-1], True]]
+    return reached[top], score[top], parent
+
+
 def _sweep(live, length, sources):
     """Distances and parents from each tree's source, all trees at once.
 
@@ -495,6 +639,28 @@ def _walk(end, pred, present):
         steps.append(nxt)
         cur = nxt
     return np.stack(steps, axis=1)
+
+
+def _path_values(path, n_nodes, nodes, radius, degree):
+    """Points (S, K, 2), inscribed radii, tree degrees and arc lengths
+    (S, K) along padded paths."""
+    P = _gather(nodes, path, n_nodes)
+    R = _gather(radius[:, None], path, n_nodes)[..., 0]
+    D = _gather(degree[:, None].astype(float), path, n_nodes)[..., 0]
+    return P, R, D, _arclength(P)
+
+
+def _set_rows(a, rows, values):
+    """``a`` with ``rows`` replaced by ``values``, both padded (by repeating
+    their last column) to the wider of the two."""
+    width = max(a.shape[1], values.shape[1])
+    pad = [(0, 0)] * a.ndim
+    if a.shape[1] < width:
+        a = np.pad(a, [(0, 0), (0, width - a.shape[1])] + pad[2:], mode="edge")
+    if values.shape[1] < width:
+        values = np.pad(values, [(0, 0), (0, width - values.shape[1])] + pad[2:], mode="edge")
+    a[rows] = values
+    return a
 
 
 def _gather(values, path, n_nodes):
