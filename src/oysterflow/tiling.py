@@ -40,7 +40,7 @@ import shapely
 
 from oysterflow.errors import OysterflowError
 
-DEFAULT_TILE_SIZE = 3.0  # m; under 2 GB peak RSS per whole-halo tile at 150 points/cm² (docs/pointcloud.md)
+DEFAULT_TILE_SIZE = 3.0  # m; a whole-halo tile stays under 2 GB at 150 points/cm²
 DEFAULT_MARGIN = 0.05
 MAGIC = b"OYSTXYZ3"
 HEADER = 64
