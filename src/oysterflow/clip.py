@@ -54,10 +54,7 @@ class CellIndex:
             cell *= 1.1
         self.cell = cell
         self.nx, self.ny = math.floor(w / cell) + 1, math.floor(h / cell) + 1
-        # Cell keys stay in uint16 throughout: nx * ny <= 65535 cannot overflow.
-        ix = ((xyz[:, 0] - self.x0) * (1 / cell)).astype(np.uint16)
-        iy = ((xyz[:, 1] - self.y0) * (1 / cell)).astype(np.uint16)
-        keys = ix * np.uint16(self.ny) + iy
+        keys = self._keys(xyz)
         self.order = np.argsort(keys, kind="stable")
         # x, y, z in cell order, each contiguous: a cell's points are one slice
         self.points = np.empty((3, n))
@@ -66,6 +63,19 @@ class CellIndex:
         self.counts = np.bincount(keys, minlength=self.nx * self.ny)
         self.starts = np.zeros(self.nx * self.ny + 1, dtype=np.int64)
         np.cumsum(self.counts, out=self.starts[1:])
+
+    def _keys(self, xyz) -> np.ndarray:
+        """Cell key of each point, computed in one float buffer (fresh memory is
+        costly: a tile may hold tens of millions of points)."""
+        q = np.subtract(xyz[:, 0], self.x0)
+        q *= 1 / self.cell
+        # Cell keys stay in uint16 throughout: nx * ny <= 65535 cannot overflow.
+        keys = q.astype(np.uint16)
+        keys *= np.uint16(self.ny)
+        np.subtract(xyz[:, 1], self.y0, out=q)
+        q *= 1 / self.cell
+        keys += q.astype(np.uint16)
+        return keys
 
     def in_bounds(self, bounds) -> np.ndarray:
         """Indices of the points inside ``(xmin, ymin, xmax, ymax)`` (in cell order)."""
