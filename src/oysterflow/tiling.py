@@ -528,7 +528,12 @@ def write_points(path, xyz: np.ndarray) -> None:
 def count_points(path) -> int:
     """Number of points in a ``.xyz`` tile-points file (from its header)."""
     with open(path, "rb") as f:
-        head = f.read(HEADER)
+        return _read_count(f, path)
+
+
+def _read_count(f, path) -> int:
+    """The point count of the header at the start of ``f``, or a clear error."""
+    head = f.read(HEADER)
     if len(head) < HEADER or head[:8] != MAGIC:
         raise OysterflowError(f"{path} is not an oysterflow tile-points file")
     return struct.unpack_from("<Q", head, 8)[0]
@@ -551,10 +556,7 @@ def read_points(path) -> np.ndarray:
     path = Path(path)
     try:
         with open(path, "rb") as f:
-            head = f.read(HEADER)
-            if len(head) < HEADER or head[:8] != MAGIC:
-                raise OysterflowError(f"{path} is not an oysterflow tile-points file")
-            (count,) = struct.unpack_from("<Q", head, 8)
+            count = _read_count(f, path)
             if 12 * count > path.stat().st_size:  # int32 columns: 12 bytes a point
                 raise OysterflowError(f"{path}: truncated tile-points file (it declares "
                                       f"{count} points)")
