@@ -115,7 +115,7 @@ def job_startup(work: Path, shells: int, density: float, tile_size: float):
 
 def parse_time(work: Path, n_outlines: int):
     """Wall time of `snakemake -n` on a reef of n_outlines, index current and stale."""
-    from oysterflow.cli.demo import write_vector
+    from oysterflow.outlines import write_vector
     from oysterflow.synth import reef
 
     reef_dir = work / "reef"
@@ -123,7 +123,7 @@ def parse_time(work: Path, n_outlines: int):
     r = reef(n_outlines, seed=1)
     write_vector(reef_dir / "outlines.gpkg", r["outline"],
                  {"shell_id": r["shell_id"], "overlap": r["overlap"],
-                  "convexity": r["convexity"].astype(str)}, "EPSG:25833", "Polygon")
+                  "convexity": r["convexity"].astype(str)}, crs="EPSG:25833")
     (reef_dir / "cloud.laz").touch()  # the dry run never reads the cloud
     config = reef_dir / "config.yaml"
     config.write_text(f"outlines: {reef_dir}/outlines.gpkg\npoints: {reef_dir}/cloud.laz\n"

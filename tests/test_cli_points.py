@@ -6,7 +6,7 @@ import shapely
 
 from oysterflow import geoparquet, tiling
 from oysterflow.cli import main
-from oysterflow.cli.demo import write_vector
+from oysterflow.outlines import write_vector
 
 
 def run_ok(*argv):
@@ -132,8 +132,7 @@ def test_crs_mismatch_is_refused(demo, tmp_path, capsys):
     from oysterflow.outlines import read_outlines
 
     o = read_outlines(d / "outlines.gpkg")
-    write_vector(tmp_path / "utm32.gpkg", o.polygons, {"shell_id": o.ids}, "EPSG:25832",
-                 "Polygon")
+    write_vector(tmp_path / "utm32.gpkg", o.polygons, {"shell_id": o.ids}, crs="EPSG:25832")
     run_ok("tiles", tmp_path / "utm32.gpkg", "-o", tmp_path / "tiles.parquet")
     assert main(["tile-points", str(d / "cloud_1.laz"), "--tiles", str(tmp_path / "tiles.parquet"),
                  "--out-dir", str(tmp_path / "pts")]) == 2
@@ -148,7 +147,7 @@ def test_outline_outside_the_cloud_and_a_tile_without_points(demo, tmp_path):
     far = shapely.affinity.translate(o.polygons[0], 50.0, 0.0)   # 50 m east of the scan
     polys = np.r_[o.polygons[:5], [far]]
     write_vector(tmp_path / "o.gpkg", polys, {"shell_id": np.r_[o.ids[:5], [999]]},
-                 "EPSG:25833", "Polygon")
+                 crs="EPSG:25833")
     run_ok("tiles", tmp_path / "o.gpkg", "--tile-size", 2.0, "-o", tmp_path / "tiles.parquet")
     run_ok("tile-points", *sorted(d.glob("cloud*.laz")), "--tiles", tmp_path / "tiles.parquet",
            "--out-dir", tmp_path / "pts")

@@ -187,12 +187,12 @@ def test_with_outlines_every_point_inside_an_outline_reaches_its_tile_and_few_ot
 
 def test_tile_points_cli_refuses_outlines_of_another_index(scattered, tmp_path, capsys):
     from oysterflow.cli import main
-    from oysterflow.cli.demo import write_vector
+    from oysterflow.outlines import write_vector
 
     t = tiling.tile_index(scattered, tile_size=2.0)
     tiling.write_index(tmp_path / "tiles.parquet", t, "EPSG:25833")
     write_vector(tmp_path / "o.gpkg", scattered.polygons[:5], {"shell_id": scattered.ids[:5]},
-                 "EPSG:25833", "Polygon")
+                 crs="EPSG:25833")
     cloud = write_las(tmp_path / "c.laz", np.c_[np.ones((10, 2)), np.zeros(10)], "EPSG:25833")
     assert main(["tile-points", str(cloud), "--tiles", str(tmp_path / "tiles.parquet"),
                  "--outlines", str(tmp_path / "o.gpkg"), "--out-dir", str(tmp_path / "p")]) == 2

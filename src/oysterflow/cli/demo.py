@@ -17,9 +17,6 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import numpy as np
-import shapely
-
 from oysterflow.pointcloud import progress
 
 DEMO_CRS = "EPSG:25833"
@@ -39,15 +36,13 @@ def add_arguments(parser):
                         help="share of flying outlier points (default: %(default)s)")
 
 
-def write_vector(path, geometry, fields: dict, crs, geometry_type):
-    """Write a one-layer GeoPackage atomically."""
-    from oysterflow.outlines import _pyogrio
+def write_vector(path, geometry, fields: dict, crs):
+    """Write a one-layer GeoPackage atomically (the layer named after the file)."""
+    from oysterflow import outlines
 
     path = Path(path)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.gpkg")
-    _pyogrio().raw.write(tmp, shapely.to_wkb(geometry), [np.asarray(v) for v in fields.values()],
-                      list(fields), layer=path.stem, driver="GPKG",
-                      geometry_type=geometry_type, crs=crs)
+    outlines.write_vector(tmp, geometry, fields, crs=crs, layer=path.stem)
     os.replace(tmp, path)
 
 
@@ -70,9 +65,9 @@ def run(args):
     r = reef(args.n_shells, seed=args.seed)
     write_vector(out / "outlines.gpkg", r["outline"],
                  {"shell_id": r["shell_id"], "overlap": r["overlap"],
-                  "convexity": r["convexity"].astype(str)}, DEMO_CRS, "Polygon")
+                  "convexity": r["convexity"].astype(str)}, DEMO_CRS)
     write_vector(out / "reference.gpkg", r["reference_line"], {"shell_id": r["shell_id"]},
-                 DEMO_CRS, "LineString")
+                 DEMO_CRS)
     scene = ReefScene(r, seed=args.seed)
     truth = scene.truth()
     paths = cloud_paths(out, args.n_files)
