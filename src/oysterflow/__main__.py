@@ -1,5 +1,5 @@
 import sys
 
-from oysterflow.cli import main
+from oysterflow.cli import entry_point
 
-sys.exit(main())
+sys.exit(entry_point())

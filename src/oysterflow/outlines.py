@@ -24,7 +24,7 @@ import shapely
 from oysterflow.errors import OysterflowError
 
 ID_CANDIDATES = ("shell_id", "id", "fid")
-# The command line sets this: pyogrio is then imported without geopandas (see _pyogrio).
+# The oysterflow command sets this: pyogrio is then imported without geopandas (_pyogrio).
 LEAN_IMPORT = False
 
 # Below this isoperimetric quotient (4*pi*A/P^2; a circle is 1, a 10:1 ellipse

@@ -62,9 +62,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     module = importlib.import_module(f"oysterflow.cli.{COMMANDS[args.command][0]}")
-    from oysterflow import outlines
-
-    outlines.LEAN_IMPORT = True  # this process uses pyogrio's raw API only
     try:
         return module.run(args) or 0
     except OysterflowError as exc:
@@ -75,5 +72,16 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def entry_point() -> int:
+    """The ``oysterflow`` command: :func:`main` in a process of its own, which uses
+    pyogrio's raw API only and so may import it without geopandas
+    (:func:`oysterflow.outlines._pyogrio`). Called as a function, :func:`main`
+    leaves pyogrio as any other caller would import it."""
+    from oysterflow import outlines
+
+    outlines.LEAN_IMPORT = True
+    return main()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry_point())
