@@ -201,3 +201,16 @@ def test_simple_figures_give_their_axis(outline, length, width):
     out = centerlines([outline])
     assert out["length_2d"][0] == pytest.approx(length, rel=0.005)
     assert out["max_width"][0] == pytest.approx(width, rel=0.1)
+
+
+def test_a_shells_line_does_not_depend_on_the_shells_batched_with_it():
+    # hypothesis found this one: summed over the batch, the resampling rounded
+    # differently for the second copy, and a pruning threshold flipped
+    shape = {"length": 0.5403433009545946, "elongation": 1.5, "bend": 0.0, "bumps": 0,
+             "n_vertices": 25, "azimuth": 97.10395919274366, "seed": 0}
+    others = synth.reef(30, seed=4)["outline"]
+    outline = make(shape).outline
+    alone = centerlines([outline])["geometry"][0]
+    after = centerlines(np.r_[others, [outline]])["geometry"][-1]
+    assert shapely.equals_exact(alone, after, tolerance=1e-12)  # rounding only
+    assert alone.length == pytest.approx(shape["length"], rel=0.01)

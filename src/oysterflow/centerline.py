@@ -250,24 +250,30 @@ def resample_outlines(polygons, n_points):
     origin = xy[first]
     step = np.diff(xy, axis=0)
     seg = np.sqrt(step[:, 0] ** 2 + step[:, 1] ** 2)
-    seg[first[1:] - 1] = 0.0  # from one ring's last vertex to the next one's first
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    perimeter = cum[first + count] - cum[first]
-    # Rings are laid end to end on one axis, one unit of gap apart, so a single
-    # search resamples them all.
-    shift = np.cumsum(np.r_[0.0, perimeter[:-1] + 1.0]) - cum[first]
-    axis = cum + np.repeat(shift, count + 1)
-    at = (np.arange(n_points) / n_points)[None, :] * perimeter[:, None] + (cum[first] + shift)[
-        :, None
-    ]
-    segment = np.clip(np.searchsorted(axis, at, side="right") - 1, 0, len(xy) - 2)
-    start = axis[segment]
-    frac = (at - start) / np.maximum(axis[segment + 1] - start, 1e-300)
+    segment, frac = _even_positions(seg, first, count, n_points)
     rings = xy[segment] + frac[..., None] * step[segment]
     rings -= origin[:, None, :]
     source = {"vertices": xy, "origin": origin, "first": first, "segment": segment,
               "count": count}
     return rings, origin, source
+
+
+def _even_positions(seg, first, count, n_points):
+    """Input segment and fraction along it of ``n_points`` evenly spaced points on
+    each ring. Each ring's arc length is summed on its own, so that a shell's
+    line does not depend on the shells batched before it (a sum running over
+    the whole batch rounds differently, and a threshold can then flip)."""
+    at = np.arange(n_points) / n_points
+    segment = np.empty((len(first), n_points), dtype=np.int64)
+    frac = np.empty((len(first), n_points))
+    for i, (lo, n) in enumerate(zip(first.tolist(), count.tolist(), strict=True)):
+        cum = np.cumsum(seg[lo:lo + n])
+        where = at * cum[-1]
+        k = np.minimum(np.searchsorted(cum, where, side="right"), n - 1)
+        start = cum[k] - seg[lo + k]
+        segment[i] = lo + k
+        frac[i] = (where - start) / np.maximum(seg[lo + k], 1e-300)
+    return segment, frac
 
 
 def triangulate(rings):
