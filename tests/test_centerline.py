@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import shapely
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from oysterflow import synth
@@ -171,6 +171,9 @@ def make(shape):
 
 @settings(max_examples=60, deadline=None)
 @given(shell_shapes)
+# a ray through an outline vertex once slipped between its two segments
+@example({"length": 0.08, "elongation": 1.5, "bend": 25.604570889159312, "bumps": 0,
+          "n_vertices": 25, "azimuth": 25.604570889159312, "seed": 0})
 def test_line_inside_outline_with_ends_on_boundary(shape):
     s = make(shape)
     line = centerlines([s.outline])["geometry"][0]

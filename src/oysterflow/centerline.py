@@ -801,6 +801,9 @@ def _extension(P, cum, cut, rings, source, share, n_fit=8):
     return origin + t[:, None] * direction, t
 
 
+VERTEX_SLACK = 1e-9  # share of a segment's length beyond its ends that still counts as a hit
+
+
 def _ray_hits(origin, direction, a, b):
     """Distance along each ray to its first crossing of the segments a-b
     (S, m, 2), and the index of that segment (-1 padded segments allowed as
@@ -811,7 +814,8 @@ def _ray_hits(origin, direction, a, b):
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (w[..., 0] * e[..., 1] - w[..., 1] * e[..., 0]) / denom
         u = (w[..., 0] * direction[:, None, 1] - w[..., 1] * direction[:, None, 0]) / denom
-    t = np.where((t > 0) & (u >= 0) & (u <= 1), t, np.inf)
+    # a ray through a vertex must not slip between its two segments on rounding
+    t = np.where((t > 0) & (u >= -VERTEX_SLACK) & (u <= 1 + VERTEX_SLACK), t, np.inf)
     k = t.argmin(axis=1)
     t = t[np.arange(len(t)), k]
     return np.where(np.isfinite(t), t, 0.0), k
