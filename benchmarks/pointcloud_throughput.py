@@ -3,7 +3,8 @@
 Generates (once, cached in --work-dir) a synthetic reef cloud of at least
 2e7 points at the Stetten density (150 points/cm²), then times in one run:
 
-1. the bare decode: laspy + lazrs (``LazBackend.LazrsParallel``), all points;
+1. the bare decode: laspy + lazrs (``LazBackend.LazrsParallel``), all points
+   (and, for reference, the same decode through oysterflow's own reader);
 2. the chain: tile index -> tile-points pass (points near outlines only, as
    the workflow's ``tile-points --outlines --workers 1``) -> per tile read
    + clean(outlier)
@@ -69,6 +70,14 @@ def bare_decode(path: Path) -> tuple[float, int]:
         for chunk in f.chunk_iterator(2_000_000):
             n += len(chunk)
     return time.perf_counter() - t0, n
+
+
+def reader_decode(path: Path) -> float:
+    """The same decode through oysterflow's reader (lazrs on the chunk table, in a thread)."""
+    t0 = time.perf_counter()
+    for _ in pointcloud.iter_records(path):
+        pass
+    return time.perf_counter() - t0
 
 
 def _lift_tile(job):
@@ -149,11 +158,12 @@ def main():
     t_lines = time.perf_counter() - t0
     # The machine may be shared: decode and chain alternate, three times, and the best
     # wall time and the best CPU time (all threads and worker processes) of each count.
-    runs = {"decode": [], "chain": []}
+    runs = {"decode": [], "chain": [], "reader": []}
     for _ in range(3):
         c0 = _cpu()
         decode_wall, n = bare_decode(work / "cloud.laz")
         runs["decode"].append((decode_wall, _cpu() - c0, None))
+        runs["reader"].append(reader_decode(work / "cloud.laz"))
         c0 = _cpu()
         t = chain(work, args.tile_size, lines)
         total_wall = t["index"] + t["tile-points"] + t["clean+clip+lift"]
@@ -165,6 +175,8 @@ def main():
     print(f"cloud: {n:,} points, {args.n_shells} shells, {args.density} points/cm²")
     print(f"bare decode (laspy LazrsParallel): {decode:.2f} s ({n / decode / 1e6:.1f} M points/s), "
           f"{decode_cpu:.2f} CPU s")
+    print(f"the same through oysterflow's reader (no work on the points): "
+          f"{min(runs['reader']):.2f} s")
     print(f"2D central lines (not in the chain): {t_lines:.2f} s")
     print(f"chain at tile size {args.tile_size} m ({t['tiles']} tiles, {t['written']:,} points "
           f"written, {t['ok']} shells lifted): index {t['index']:.2f} s, "

@@ -39,6 +39,20 @@ def test_las14_and_format_7(tmp_path):
     assert len(np.concatenate(list(pointcloud.iter_chunks(path)))) == 500
 
 
+@pytest.mark.parametrize(("version", "point_format"), [("1.2", 0), ("1.4", 7)])
+def test_laz_records_of_any_range_equal_laspys(tmp_path, version, point_format):
+    # 120,000 points are three LAZ chunks; formats 6-10 decode only X, Y and Z.
+    path = write_las(tmp_path / "c.laz", plane_points(120_000), CRS, version, point_format)
+    import laspy
+
+    full = laspy.read(path).points.array
+    for start, stop in [(0, None), (49_999, 50_001), (1, 119_999), (70_000, 70_000)]:
+        got = list(pointcloud.iter_records(path, 7000, start, stop))
+        records = np.concatenate([r for r, _, _ in got]) if got else full[:0]
+        for name in "XYZ":
+            np.testing.assert_array_equal(records[name], full[name][start:stop])
+
+
 def test_empty_file(tmp_path):
     (tmp_path / "e.laz").write_bytes(b"")
     with pytest.raises(OysterflowError, match="empty file"):

@@ -364,16 +364,20 @@ def iter_records(path, chunk_size: int = DEFAULT_CHUNK, start: int = 0, stop=Non
     Each item is ``(records, scales, offsets)``: a numpy structured array
     with the integer fields ``X``, ``Y``, ``Z``, and the header's scales and
     offsets. ``start`` and ``stop`` select the points ``start .. stop - 1``
-    (a LAZ file seeks through its chunk table). Decoding errors (a file
-    damaged inside its point data) become an :class:`OysterflowError`
-    naming the file.
+    (a LAZ file seeks through its chunk table). A LAZ file is decoded by
+    lazrs on all cores in a background thread, one chunk ahead of the
+    caller (see :func:`_iter_laz`). Decoding errors (a file damaged inside
+    its point data) become an :class:`OysterflowError` naming the file.
     """
     import laspy
 
     try:
         with laspy.open(path, laz_backend=laspy.LazBackend.LazrsParallel) as f:
-            scales, offsets = f.header.scales, f.header.offsets
-            stop = f.header.point_count if stop is None else min(stop, f.header.point_count)
+            header = f.header
+            stop = header.point_count if stop is None else min(stop, header.point_count)
+            if header.are_points_compressed:
+                yield from _iter_laz(path, header, chunk_size, start, stop)
+                return
             if 0 < start < stop:
                 f.seek(start)
             while start < stop:
@@ -382,11 +386,100 @@ def iter_records(path, chunk_size: int = DEFAULT_CHUNK, start: int = 0, stop=Non
                     raise OysterflowError(f"{path}: the point data ends after {start} of "
                                           f"{stop} points")
                 start += len(chunk)
-                yield chunk.array, scales, offsets
-    except OysterflowError:
+                yield chunk.array, header.scales, header.offsets
+    except (OysterflowError, KeyboardInterrupt, SystemExit, GeneratorExit):
         raise
-    except Exception as exc:  # laspy/lazrs raise many types on damaged data
+    except BaseException as exc:  # laspy/lazrs raise many types; a lazrs panic is a BaseException
         raise OysterflowError(f"{path}: cannot decode points: {exc}") from None
+
+
+def _iter_laz(path, header, chunk_size: int, start: int, stop: int):
+    """Records of points ``start .. stop - 1`` of a LAZ file, decoded one chunk ahead.
+
+    laspy's LAZ reader feeds lazrs from a Python file object and so holds
+    the GIL while it decodes; here the compressed bytes are read with
+    ``os.pread`` and decoded by ``lazrs.decompress_points_with_chunk_table``,
+    which does not hold it, so the caller's work on one chunk overlaps the
+    decoding of the next. Point formats 6-10 decode only X, Y and Z.
+    """
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    import lazrs
+
+    vlr, points, sizes, first_byte = _laz_layout(path, header.point_count)
+    dtype = header.point_format.dtype()
+    selection = None
+    if header.point_format.id >= 6:
+        selection = lazrs.DecompressionSelection(lazrs.SELECTIVE_DECOMPRESS_XY_RETURNS_CHANNEL
+                                                 | lazrs.SELECTIVE_DECOMPRESS_Z)
+    ends = np.cumsum(points)
+    at = first_byte + np.r_[0, np.cumsum(sizes)]
+    groups = _chunk_groups(ends, chunk_size, start, stop)
+    fd = os.open(path, os.O_RDONLY)
+
+    def decode(group):
+        lo, hi = group
+        table = list(zip(points[lo:hi].tolist(), sizes[lo:hi].tolist(), strict=True))
+        data = os.pread(fd, int(at[hi] - at[lo]), int(at[lo]))
+        out = np.zeros(int(points[lo:hi].sum()), dtype)
+        lazrs.decompress_points_with_chunk_table(data, vlr, out.view(np.uint8), table,
+                                                 selection)
+        first = int(ends[lo] - points[lo])
+        return out[max(start - first, 0):stop - first]
+
+    try:
+        with ThreadPoolExecutor(1) as pool:
+            pending = pool.submit(decode, groups[0]) if groups else None
+            for group in groups[1:]:
+                records = pending.result()
+                pending = pool.submit(decode, group)
+                yield records, header.scales, header.offsets
+            if pending is not None:
+                yield pending.result(), header.scales, header.offsets
+    finally:
+        os.close(fd)
+
+
+def _laz_layout(path, count: int):
+    """The laszip VLR's data, each chunk's points and compressed bytes, and where
+    the first chunk starts (the file has passed :func:`check_file`)."""
+    import lazrs
+
+    with open(path, "rb") as f:
+        head = f.read(375)
+        header_size, offset, n_vlrs = struct.unpack_from("<HII", head, 94)
+        pos, length = _walk_vlrs(f, path, header_size, offset, n_vlrs)[("laszip encoded",
+                                                                          22204)]
+        f.seek(pos)
+        vlr = f.read(length)
+        f.seek(offset)
+        table = np.array(lazrs.read_chunk_table(f, lazrs.LazVlr(vlr)), dtype=np.int64)
+        first_byte = f.tell()
+    points, sizes = table.reshape(-1, 2).T
+    # A fixed-size table gives every chunk the nominal size; the last one holds the rest.
+    points = np.minimum(points, np.maximum(count - np.r_[0, np.cumsum(points)[:-1]], 0))
+    return vlr, points, sizes, first_byte
+
+
+def _chunk_groups(ends: np.ndarray, chunk_size: int, start: int, stop: int) -> list:
+    """Runs ``(lo, hi)`` of LAZ chunks, about ``chunk_size`` points each, that cover
+    the points ``start .. stop - 1``; ``ends`` are the chunks' cumulative point counts.
+
+    Examples
+    --------
+    >>> _chunk_groups(np.array([10, 20, 30, 40]), 15, 5, 35)
+    [(0, 2), (2, 4)]
+    """
+    lo = int(np.searchsorted(ends, start, side="right"))
+    hi = int(np.searchsorted(ends, stop, side="left")) + 1 if stop > start else lo
+    groups = []
+    while lo < min(hi, len(ends)):
+        base = ends[lo - 1] if lo else 0
+        end = max(int(np.searchsorted(ends, base + chunk_size, side="left")) + 1, lo + 1)
+        groups.append((lo, min(end, hi)))
+        lo = min(end, hi)
+    return groups
 
 
 def coordinates(records, scales, offsets, index=None) -> np.ndarray:
