@@ -181,9 +181,7 @@ def _batch(polygons, p: Params):
     shapely.prepare(local)
     tri = triangulate(rings)
     nodes, radius = voronoi_vertices(tri, local)
-    # length of the tree edge to each neighbour, used by pruning and the sweeps
-    tri["edge"] = np.hypot(*np.moveaxis(nodes[np.clip(tri["neighbors"], 0, None)]
-                                        - nodes[:, None], -1, 0))
+    tri["edge"] = _edge_lengths(nodes, tri["neighbors"])
     keep = prune_spurs(tri, nodes, radius, p)
     path, n_nodes = longest_paths(tri, radius, keep)
     P, R, D, cum = _path_values(path, n_nodes, nodes, radius, tri["degree"])
@@ -251,7 +249,9 @@ def resample_outlines(polygons, n_points):
     step = np.diff(xy, axis=0)
     seg = np.sqrt(step[:, 0] ** 2 + step[:, 1] ** 2)
     segment, frac = _even_positions(seg, first, count, n_points)
-    rings = xy[segment] + frac[..., None] * step[segment]
+    # take(axis=0) gathers rows several times faster than fancy indexing
+    rings = xy.take(segment, axis=0)
+    rings += frac[..., None] * step.take(segment, axis=0)
     rings -= origin[:, None, :]
     source = {"vertices": xy, "origin": origin, "first": first, "segment": segment,
               "count": count}
@@ -264,16 +264,16 @@ def _even_positions(seg, first, count, n_points):
     line does not depend on the shells batched before it (a sum running over
     the whole batch rounds differently, and a threshold can then flip)."""
     at = np.arange(n_points) / n_points
-    segment = np.empty((len(first), n_points), dtype=np.int64)
-    frac = np.empty((len(first), n_points))
-    for i, (lo, n) in enumerate(zip(first.tolist(), count.tolist(), strict=True)):
-        cum = np.cumsum(seg[lo:lo + n])
-        where = at * cum[-1]
-        k = np.minimum(np.searchsorted(cum, where, side="right"), n - 1)
-        start = cum[k] - seg[lo + k]
-        segment[i] = lo + k
-        frac[i] = (where - start) / np.maximum(seg[lo + k], 1e-300)
-    return segment, frac
+    cum = np.empty(len(seg))
+    where = np.empty((len(first), n_points))
+    k = np.empty((len(first), n_points), dtype=np.int64)
+    # only what needs the ring on its own is looped; the rest runs on the batch
+    for i, (lo, hi) in enumerate(zip(first.tolist(), (first + count).tolist(), strict=True)):
+        ring = np.cumsum(seg[lo:hi], out=cum[lo:hi])
+        k[i] = ring.searchsorted(np.multiply(at, ring[-1], out=where[i]), side="right")
+    segment = first[:, None] + np.minimum(k, count[:, None] - 1)
+    start = cum[segment] - seg[segment]
+    return segment, (where - start) / np.maximum(seg[segment], 1e-300)
 
 
 def triangulate(rings):
@@ -357,6 +357,17 @@ def voronoi_vertices(tri, outlines):
     return centre, radius
 
 
+def _edge_lengths(nodes, nbr):
+    """Length (T, 3) of the tree edge to each neighbour (0: none), used by
+    pruning and the sweeps."""
+    flat = np.flatnonzero(nbr.ravel() >= 0)
+    own, other = flat // 3, nbr.ravel().take(flat)
+    x, y = nodes[:, 0].copy(), nodes[:, 1].copy()
+    edge = np.zeros(nbr.size)
+    edge[flat] = np.hypot(x.take(other) - x.take(own), y.take(other) - y.take(own))
+    return edge.reshape(nbr.shape)
+
+
 def _in_triangle(p, a, b, c):
     def side(u, v):
         return (v[:, 0] - u[:, 0]) * (p[:, 1] - u[:, 1]) - (v[:, 1] - u[:, 1]) * (p[:, 0] - u[:, 0])
@@ -410,7 +421,8 @@ def prune_spurs(tri, nodes, radius, p: Params):
 
 def _live(nbr, keep):
     """Neighbours (T, 3) restricted to kept vertices (-1: none)."""
-    return np.where((nbr >= 0) & keep[np.clip(nbr, 0, None)] & keep[:, None], nbr, -1)
+    # an extra False slot takes the -1 of missing neighbours
+    return np.where(np.append(keep, False)[nbr] & keep[:, None], nbr, -1)
 
 
 def _branches(leaves, nbr, degree, edge, limit):
@@ -425,19 +437,23 @@ def _branches(leaves, nbr, degree, edge, limit):
     junction = np.full(len(leaves), -1)
     walk, cur = np.arange(len(leaves)), leaves
     prev, lim = np.full(len(leaves), -1), limit[leaves]
+    flat_nbr, flat_edge = nbr.ravel(), edge.ravel()
     visited, owner = [], []
     while len(walk):
         visited.append(cur)
         owner.append(walk)
-        options = np.where(nbr[cur] != prev[:, None], nbr[cur], -1)
+        slots = _slots(cur)
+        options = flat_nbr.take(slots)
+        options[options == prev[:, None]] = -1
+        rows = np.arange(len(cur))
         slot = options.argmax(axis=1)
-        nxt = options[np.arange(len(cur)), slot]
+        nxt = options[rows, slot]
         has = nxt >= 0
-        length[walk] += np.where(has, edge[cur, slot], 0.0)
-        at_junction = has & (degree[np.where(has, nxt, 0)] >= 3)
+        length[walk] += np.where(has, flat_edge.take(slots[rows, slot]), 0.0)
+        at_junction = has & (degree.take(np.where(has, nxt, 0)) >= 3)
         junction[walk[at_junction]] = nxt[at_junction]
-        go = has & ~at_junction & (length[walk] < lim)
-        walk, prev, cur, lim = walk[go], cur[go], nxt[go], lim[go]
+        go = np.flatnonzero(has & ~at_junction & (length[walk] < lim))
+        walk, prev, cur, lim = walk.take(go), cur.take(go), nxt.take(go), lim.take(go)
     return np.concatenate(visited), np.concatenate(owner), length, junction
 
 
@@ -613,16 +629,24 @@ def _sweep(live, length, sources):
     dist[-1] = 0.0
     parent = np.full(len(live), -1)
     dist[sources] = 0.0
+    flat_live, flat_length = live.ravel(), length.ravel()
     frontier = sources
     while len(frontier):
-        dst = live[frontier].ravel()
-        new = dist[dst] < 0
-        src = np.repeat(frontier, live.shape[1])[new]
-        dst = dst[new]
-        dist[dst] = dist[src] + length[frontier].ravel()[new]
+        slots = _slots(frontier).ravel()
+        dst = flat_live.take(slots)
+        new = np.flatnonzero(dist.take(dst) < 0)
+        slots, dst = slots.take(new), dst.take(new)
+        src = slots // 3
+        dist[dst] = dist.take(src) + flat_length.take(slots)
         parent[dst] = src
         frontier = dst
     return dist[:-1], parent
+
+
+def _slots(vertices):
+    """Indices (n, 3) of the vertices' neighbour slots in a flattened (T, 3)
+    table: np.take on them is much cheaper than indexing rows of the table."""
+    return vertices[:, None] * 3 + np.arange(3)
 
 
 def _farthest(score, shell, keep):
