@@ -7,10 +7,10 @@ Generates (once, cached in --work-dir) a synthetic reef cloud of at least
    (and, for reference, the same decode through oysterflow's own reader);
 2. the chain: tile index -> tile-points pass (points near outlines only, as
    the workflow's ``tile-points --outlines --workers 1``) -> per tile read
-   + clean(outlier)
-   + clip + lift, with the tiles run on 2 worker processes as
-   ``snakemake --cores 2`` would (the 2D central lines are computed once
-   beforehand and timed on their own line);
+   + clean(outlier) + clip + lift, with the tiles run on 2 worker processes,
+   largest first, as ``snakemake --cores 2`` runs them (the tile rule's
+   priority); the 2D central lines are computed once beforehand and timed on
+   their own line;
 
 each three times, keeping the best run of each (the machine may be shared);
 3. the Poisson cleaning on a sample of shells, extrapolated to all shells.
@@ -100,7 +100,9 @@ def chain(work: Path, tile_size: float, lines) -> dict:
     t["tile-points"] = time.perf_counter() - t0
     where = {v: i for i, v in enumerate(outlines.ids.tolist())}
     jobs = []
-    for row, name in enumerate(tiles["tile"]):
+    # The workflow's tile jobs have their number of outlines as priority: largest first.
+    for row in np.argsort(-tiles["n_outlines"], kind="stable"):
+        name = tiles["tile"][row]
         rows = [where[v] for v in tiles["shell_ids"][row]]
         jobs.append((work / "tiles" / f"{name}.xyz", outlines.polygons[rows], lines[rows],
                      "outlier"))

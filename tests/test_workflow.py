@@ -257,10 +257,16 @@ def test_own_data_dry_run_knows_every_tile_before_any_job(clean_run, tmp_path):
     config = tmp_path / "reef.yaml"
     config.write_text("outlines: data/outlines.gpkg\npoints: [data/*.laz]\n"
                       "reference: data/reference.gpkg\ntile_size: 1.0\ndemo:\n  dir: unused\n")
-    counts = job_counts(snakemake(tmp_path, "-n", config=config).stdout)
-    n_tiles = pq.read_metadata(clean_run / "results" / "tiles.parquet").num_rows
-    assert counts == {"tiles": 1, "tile_points": 1, "tile": n_tiles, "merge": 1, "evaluate": 1,
-                      "carbonate": 1, "plots": 1, "all": 1}
+    dry = snakemake(tmp_path, "-n", config=config).stdout
+    counts = job_counts(dry)
+    index = pq.read_table(clean_run / "results" / "tiles.parquet", columns=["tile", "n_outlines"])
+    assert counts == {"tiles": 1, "tile_points": 1, "tile": index.num_rows, "merge": 1,
+                      "evaluate": 1, "carbonate": 1, "plots": 1, "all": 1}
+    # Each tile job's priority is its number of outlines: the largest tiles start first.
+    priority = dict(re.findall(r"wildcards: tile=(\w+), digest=\w+\n\s+priority: (\d+)", dry))
+    index = index.to_pydict()
+    assert priority == {t: str(n) for t, n in zip(index["tile"], index["n_outlines"], strict=True)}
+    assert len(set(priority.values())) > 1
 
 
 @pytest.mark.slow

@@ -133,7 +133,8 @@ def _index_is_current():
 def _read_index():
     import pyarrow.parquet as pq
 
-    table = pq.read_table(TILE_INDEX, columns=["tile", "digest", "tile_size"]).to_pydict()
+    columns = ["tile", "digest", "n_outlines", "tile_size"]
+    table = pq.read_table(TILE_INDEX, columns=columns).to_pydict()
     if table["tile_size"] and table["tile_size"][0] != config["tile_size"]:
         return None  # made with another tile size: `tiles` runs again
     return table
@@ -149,16 +150,24 @@ def _compute_index():
                                         id_field=config["id_field"])
     except OysterflowError as exc:
         raise WorkflowError(f"config key 'outlines': {exc}") from None
-    return {k: tiles[k].tolist() for k in ("tile", "digest")}
+    return {k: tiles[k].tolist() for k in ("tile", "digest", "n_outlines")}
 
 
 @cache
+def _index():
+    table = _read_index() if _index_is_current() else None
+    return table if table is not None else _compute_index()
+
+
 def tile_table():
     """Tile id -> content digest of its outlines and halo (sorted by grid position)."""
-    table = _read_index() if _index_is_current() else None
-    if table is None:
-        table = _compute_index()
-    return dict(zip(table["tile"], table["digest"]))
+    return dict(zip(_index()["tile"], _index()["digest"]))
+
+
+def tile_priority(wildcards):
+    """A tile job's priority: its number of outlines. The largest tiles start first,
+    so that none is left to run alone at the end (both schedulers honour it)."""
+    return dict(zip(_index()["tile"], _index()["n_outlines"]))[wildcards.tile]
 
 
 def tiles(wildcards=None):

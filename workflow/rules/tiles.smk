@@ -77,6 +77,7 @@ rule tile:
         crs_options=crs_options(),
     log:
         "logs/tile/{tile}/{digest}.log",
+    priority: tile_priority
     threads: 1
     conda:
         "../envs/oysterflow.yaml"
