@@ -193,10 +193,11 @@ def _batch(polygons, p: Params):
                                                                    strict=True))
     ok = n_nodes >= 2
     head, tail, hinge_first = _orient(cum, R, n_nodes, p)
-    ext_a = extend_end(P, R, D, cum, n_nodes, rings, source, p)
+    margin = _segments(rings, np.roll(rings, -1, axis=1))
+    ext_a = extend_end(P, R, D, cum, n_nodes, margin, source, p)
     rev = _reverse(np.concatenate([P, R[..., None], D[..., None]], axis=-1), n_nodes)
     Pr, Rr, Dr = rev[..., :2], rev[..., 2], rev[..., 3]
-    ext_b = extend_end(Pr, Rr, Dr, _arclength(Pr), n_nodes, rings, source, p)
+    ext_b = extend_end(Pr, Rr, Dr, _arclength(Pr), n_nodes, margin, source, p)
     raw = _extended_path(P, n_nodes, ext_a, ext_b)
     line = smooth(raw, p)
     inside = _inside(line[:, 1:-1], local)
@@ -234,10 +235,11 @@ def resample_outlines(polygons, n_points):
         The first vertex of each ring; subtracting it keeps the circumcentre
         arithmetic exact for large (e.g. UTM) coordinates.
     source : dict
-        The input rings (``vertices``, closed rings laid end to end, ring
-        ``i`` starting at ``first[i]`` with ``count[i]`` segments; subtract
-        ``origin`` for local coordinates) and, for every resampled point, the input segment it lies
-        on (``segment``), so that extensions can end exactly on the input.
+        The input rings (``vertices``, the x and y of closed rings laid end
+        to end, ring ``i`` starting at ``first[i]`` with ``count[i]``
+        segments; subtract ``origin`` for local coordinates) and, for every
+        resampled point, the input segment it lies on (``segment``), so that
+        extensions can end exactly on the input.
     """
     if shapely.get_num_interior_rings(polygons).any():
         polygons = shapely.polygons(shapely.get_exterior_ring(polygons))
@@ -253,8 +255,8 @@ def resample_outlines(polygons, n_points):
     rings = xy.take(segment, axis=0)
     rings += frac[..., None] * step.take(segment, axis=0)
     rings -= origin[:, None, :]
-    source = {"vertices": xy, "origin": origin, "first": first, "segment": segment,
-              "count": count}
+    source = {"vertices": (xy[:, 0].copy(), xy[:, 1].copy()), "origin": origin,
+              "first": first, "segment": segment, "count": count}
     return rings, origin, source
 
 
@@ -735,8 +737,12 @@ def interp_along(cum, values, at, rows=None):
     return np.stack(cols, axis=-1).reshape(np.shape(at) + (flat.shape[1],))
 
 
-def extend_end(P, R, D, cum, n_nodes, rings, source, p: Params):
+def extend_end(P, R, D, cum, n_nodes, margin, source, p: Params):
     """Apply the continuity rules at the first end of each path (step 4).
+
+    ``margin`` holds the segments of the resampled outlines
+    (:func:`_segments`), ``source`` the input outlines
+    (:func:`resample_outlines`).
 
     Returns
     -------
@@ -757,13 +763,13 @@ def extend_end(P, R, D, cum, n_nodes, rings, source, p: Params):
     sharp = angle[np.arange(S), sharpest] < p.max_opening_angle
     cut = np.maximum(np.where(sharp, sharpest, 0), _covered_end(P, R, cum, n_nodes, p))
     rule = np.where(sharp, 1, 0)
-    hit, length = _extension(P, cum, cut, rings, source, p.fit_share)
+    hit, length = _extension(P, cum, cut, margin, source, p.fit_share)
     radius = R[np.arange(S), cut]
     failed = length > p.max_extension * radius
     if failed.any():
         has_junction = np.isfinite(angle[np.arange(S), sharpest])
         fallback = np.where(has_junction, sharpest, 0)
-        hit_f, _ = _extension(P, cum, fallback, rings, source, 2 * p.fit_share)
+        hit_f, _ = _extension(P, cum, fallback, margin, source, 2 * p.fit_share)
         cut = np.where(failed, fallback, cut)
         hit = np.where(failed[:, None], hit_f, hit)
         rule = np.where(failed, 2, rule)
@@ -775,15 +781,19 @@ def _covered_end(P, R, cum, n_nodes, p: Params):
     further in (``p.cover_tolerance``): at a rounded margin the path runs on
     from the centre of the margin's circle in an arbitrary direction, and
     those nodes add nothing. The first ``p.cover_depth`` nodes are inspected."""
-    S, K = cum.shape
-    m = min(K, p.cover_depth)
-    Pm, Rm = P[:, :m], np.nan_to_num(R[:, :m])
-    gap = np.linalg.norm(Pm[:, :, None] - Pm[:, None, :], axis=-1)  # (S, k, j)
-    inside = gap + Rm[:, :, None] <= Rm[:, None, :] * (1 + p.cover_tolerance)
-    inward = np.arange(m)[None, :, None] < np.arange(m)[None, None, :]
-    in_end = (cum[:, :m] < p.junction_share * cum[:, -1:])[:, None, :]
-    covered = (inside & inward & in_end).any(axis=2)
-    run = np.cumprod(covered, axis=1).sum(axis=1)
+    m = min(cum.shape[1], p.cover_depth)
+    x, y, r = P[:, :m, 0], P[:, :m, 1], np.nan_to_num(R[:, :m])
+    grown = r * (1 + p.cover_tolerance)
+    in_end = cum[:, :m] < p.junction_share * cum[:, -1:]
+    run = np.zeros(len(cum), dtype=np.int64)
+    rows = np.arange(len(cum))
+    # node k counts only if all before it do: only the rows still running go on
+    for k in range(m - 1):
+        dx, dy = x[rows, k + 1:] - x[rows, k, None], y[rows, k + 1:] - y[rows, k, None]
+        covered = ((np.sqrt(dx * dx + dy * dy) + r[rows, k, None] <= grown[rows, k + 1:])
+                   & in_end[rows, k + 1:])
+        rows = rows[covered.any(axis=1)]
+        run[rows] += 1
     return np.minimum(run, np.maximum(n_nodes - 2, 0))
 
 
@@ -805,7 +815,7 @@ def _opening_angle(P, R, cum, rows, cols):
     return np.degrees(np.arccos(np.clip(cos, -1, 1)))
 
 
-def _extension(P, cum, cut, rings, source, share, n_fit=8):
+def _extension(P, cum, cut, margin, source, share, n_fit=8):
     """Extend from node ``cut`` by a line fitted to the next ``share`` of the path."""
     S = len(P)
     total = cum[:, -1]
@@ -820,7 +830,7 @@ def _extension(P, cum, cut, rings, source, share, n_fit=8):
     outward = pts[:, 0] - pts[:, -1]
     direction *= np.where(np.einsum("sd,sd->s", direction, outward) < 0, -1.0, 1.0)[:, None]
     origin = P[np.arange(S), cut]
-    t, k = _ray_hits(origin, direction, rings, np.roll(rings, -1, axis=1))
+    t, k = _ray_hits(origin, direction, margin)
     t = _refine_hits(origin, direction, t, k, source)
     return origin + t[:, None] * direction, t
 
@@ -828,16 +838,24 @@ def _extension(P, cum, cut, rings, source, share, n_fit=8):
 VERTEX_SLACK = 1e-9  # share of a segment's length beyond its ends that still counts as a hit
 
 
-def _ray_hits(origin, direction, a, b):
-    """Distance along each ray to its first crossing of the segments a-b
-    (S, m, 2), and the index of that segment (-1 padded segments allowed as
-    NaN)."""
+def _segments(a, b):
+    """The segments a-b (S, m, 2) as the x and y (S, m) of their starts and
+    of their steps: :func:`_ray_hits` runs on contiguous components."""
     e = b - a
-    w = a - origin[:, None, :]
-    denom = direction[:, None, 0] * e[..., 1] - direction[:, None, 1] * e[..., 0]
+    return a[..., 0].copy(), a[..., 1].copy(), e[..., 0].copy(), e[..., 1].copy()
+
+
+def _ray_hits(origin, direction, segments):
+    """Distance along each ray to its first crossing of the ``segments``
+    (:func:`_segments`), and the index of that segment (padding segments
+    allowed as NaN)."""
+    ax, ay, ex, ey = segments
+    dx, dy = direction[:, :1], direction[:, 1:]
+    wx, wy = ax - origin[:, :1], ay - origin[:, 1:]
+    denom = dx * ey - dy * ex
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (w[..., 0] * e[..., 1] - w[..., 1] * e[..., 0]) / denom
-        u = (w[..., 0] * direction[:, None, 1] - w[..., 1] * direction[:, None, 0]) / denom
+        t = (wx * ey - wy * ex) / denom
+        u = (wx * dy - wy * dx) / denom
     # a ray through a vertex must not slip between its two segments on rounding
     t = np.where((t > 0) & (u >= -VERTEX_SLACK) & (u <= 1 + VERTEX_SLACK), t, np.inf)
     k = t.argmin(axis=1)
@@ -856,10 +874,13 @@ def _refine_hits(origin, direction, t, k, source):
     span = (hi - lo) % count + 1
     j = np.arange(span.max())[None, :]
     seg = first[:, None] + (lo[:, None] - first[:, None] + j) % count[:, None]
-    shift = source["origin"][:, None, :]
-    a, b = source["vertices"][seg] - shift, source["vertices"][seg + 1] - shift
-    a = np.where((j < span[:, None])[..., None], a, np.nan)
-    t_input, _ = _ray_hits(origin, direction, a, b)
+    pad = j >= span[:, None]
+    a, b = [], []
+    for axis in (0, 1):
+        vertex, shift = source["vertices"][axis], source["origin"][:, axis, None]
+        a.append(np.where(pad, np.nan, vertex.take(seg) - shift))
+        b.append(vertex.take(seg + 1) - shift)
+    t_input, _ = _ray_hits(origin, direction, (a[0], a[1], b[0] - a[0], b[1] - a[1]))
     return np.where(t_input > 0, t_input, t)
 
 
