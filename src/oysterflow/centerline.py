@@ -334,23 +334,25 @@ def voronoi_vertices(tri, outlines):
     distance to the triangle's corners, i.e. the half-width of the shell at
     that vertex (for a replaced vertex, its distance to the outline).
     """
-    a, b, c = (tri["points"][tri["triangles"][:, k]] for k in range(3))
-    d = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1])
-             + c[:, 0] * (a[:, 1] - b[:, 1]))
-    sa, sb, sc = (np.einsum("ij,ij->i", v, v) for v in (a, b, c))
+    # corner coordinates as contiguous (T,) arrays: strided columns are slow
+    corners, (x, y) = tri["triangles"].T.copy(), tri["points"].T.copy()
+    (ax, bx, cx), (ay, by, cy) = x.take(corners), y.take(corners)
+    d = 2 * (ax * (by - cy) + bx * (cy - ay) + cx * (ay - by))
+    sa, sb, sc = ax * ax + ay * ay, bx * bx + by * by, cx * cx + cy * cy
     with np.errstate(divide="ignore", invalid="ignore"):
-        ux = (sa * (b[:, 1] - c[:, 1]) + sb * (c[:, 1] - a[:, 1]) + sc * (a[:, 1] - b[:, 1])) / d
-        uy = (sa * (c[:, 0] - b[:, 0]) + sb * (a[:, 0] - c[:, 0]) + sc * (b[:, 0] - a[:, 0])) / d
+        ux = (sa * (by - cy) + sb * (cy - ay) + sc * (ay - by)) / d
+        uy = (sa * (cx - bx) + sb * (ax - cx) + sc * (bx - ax)) / d
+    degenerate = ~(np.isfinite(ux) & np.isfinite(uy))
+    if degenerate.any():
+        ux[degenerate] = ((ax + bx + cx) / 3)[degenerate]
+        uy[degenerate] = ((ay + by + cy) / 3)[degenerate]
+    radius = np.hypot(ux - ax, uy - ay)
     centre = np.c_[ux, uy]
-    degenerate = ~np.isfinite(centre).all(axis=1)
-    centre[degenerate] = ((a + b + c) / 3)[degenerate]
-    radius = np.hypot(*(centre - a).T)
-    outside = ~_in_triangle(centre, a, b, c)
-    if outside.any():
-        cand = np.flatnonzero(outside)
+    cand = np.flatnonzero(~_in_triangle(ux, uy, (ax, ay), (bx, by), (cx, cy)))
+    if len(cand):
         shell = tri["shell"][cand]
-        lost = cand[~shapely.contains_xy(outlines[shell], centre[cand, 0], centre[cand, 1])]
-        a, b, c = a[lost], b[lost], c[lost]
+        lost = cand[~shapely.contains_xy(outlines[shell], ux[cand], uy[cand])]
+        a, b, c = (np.c_[x[lost], y[lost]] for x, y in ((ax, ay), (bx, by), (cx, cy)))
         side_a, side_b, side_c = (np.hypot(*(u - v).T)[:, None] for u, v in
                                   ((b, c), (c, a), (a, b)))
         centre[lost] = (side_a * a + side_b * b + side_c * c) / (side_a + side_b + side_c)
@@ -370,9 +372,11 @@ def _edge_lengths(nodes, nbr):
     return edge.reshape(nbr.shape)
 
 
-def _in_triangle(p, a, b, c):
+def _in_triangle(px, py, a, b, c):
+    """Whether points (px, py) lie in the triangles with corners a, b, c,
+    each an (x, y) pair of arrays, boundary included."""
     def side(u, v):
-        return (v[:, 0] - u[:, 0]) * (p[:, 1] - u[:, 1]) - (v[:, 1] - u[:, 1]) * (p[:, 0] - u[:, 0])
+        return (v[0] - u[0]) * (py - u[1]) - (v[1] - u[1]) * (px - u[0])
 
     s1, s2, s3 = side(a, b), side(b, c), side(c, a)
     return ((s1 >= 0) & (s2 >= 0) & (s3 >= 0)) | ((s1 <= 0) & (s2 <= 0) & (s3 <= 0))
