@@ -12,7 +12,7 @@ points: demo/cloud.laz            # LAS/LAZ/COPC: a path, a glob ("scans/*.laz")
 points_crs: check                 # check | transform | ignore (cloud CRS vs outline CRS)
 reference: demo/reference.gpkg    # reference central lines, matched by id; null: no evaluation
 results: results                  # final tables, figures and per-tile intermediates
-tile_size: 2.0                    # m
+tile_size: 3.0                    # m (see docs/pointcloud.md, "Tile size")
 
 demo:                             # the generated reef, used when outlines point into demo.dir
   dir: demo

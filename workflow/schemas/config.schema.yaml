@@ -49,7 +49,7 @@ properties:
     type: number
     exclusiveMinimum: 0
     description: side of the square tiles, m (the grid is anchored at multiples of it)
-    default: 2.0
+    default: 3.0
   demo:
     type: object
     additionalProperties: false
