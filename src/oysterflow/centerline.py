@@ -195,8 +195,7 @@ def _batch(polygons, p: Params):
     head, tail, hinge_first = _orient(cum, R, n_nodes, p)
     margin = _segments(rings, np.roll(rings, -1, axis=1))
     ext_a = extend_end(P, R, D, cum, n_nodes, margin, source, p)
-    rev = _reverse(np.concatenate([P, R[..., None], D[..., None]], axis=-1), n_nodes)
-    Pr, Rr, Dr = rev[..., :2], rev[..., 2], rev[..., 3]
+    Pr, Rr, Dr = _reverse(n_nodes, P, R, D)
     ext_b = extend_end(Pr, Rr, Dr, _arclength(Pr), n_nodes, margin, source, p)
     raw = _extended_path(P, n_nodes, ext_a, ext_b)
     line = smooth(raw, p)
@@ -244,19 +243,20 @@ def resample_outlines(polygons, n_points):
     if shapely.get_num_interior_rings(polygons).any():
         polygons = shapely.polygons(shapely.get_exterior_ring(polygons))
     # a polygon's coordinates are its exterior ring's: no ring objects needed
-    xy = shapely.get_coordinates(polygons)
+    # x and y on their own: numpy is several times faster on contiguous arrays
+    # than on the strided columns of (n, 2)
+    x, y = shapely.get_coordinates(polygons).T.copy()
     count = shapely.get_num_coordinates(polygons) - 1
     first = np.r_[0, np.cumsum(count[:-1] + 1)]
-    origin = xy[first]
-    step = np.diff(xy, axis=0)
-    seg = np.sqrt(step[:, 0] ** 2 + step[:, 1] ** 2)
+    origin = np.c_[x[first], y[first]]
+    dx, dy = np.diff(x), np.diff(y)
+    seg = np.sqrt(dx**2 + dy**2)
     segment, frac = _even_positions(seg, first, count, n_points)
-    # take(axis=0) gathers rows several times faster than fancy indexing
-    rings = xy.take(segment, axis=0)
-    rings += frac[..., None] * step.take(segment, axis=0)
-    rings -= origin[:, None, :]
-    source = {"vertices": (xy[:, 0].copy(), xy[:, 1].copy()), "origin": origin,
-              "first": first, "segment": segment, "count": count}
+    rings = np.empty(segment.shape + (2,))
+    for axis, (v, d) in enumerate(((x, dx), (y, dy))):
+        rings[..., axis] = v.take(segment) + frac * d.take(segment) - origin[:, axis, None]
+    source = {"vertices": (x, y), "origin": origin, "first": first, "segment": segment,
+              "count": count}
     return rings, origin, source
 
 
@@ -321,7 +321,7 @@ def triangulate(rings):
         "triangles": np.concatenate(tris) + v_off,
         "neighbors": neighbors,
         "shell": np.repeat(shell, n_tri),
-        "degree": (neighbors >= 0).sum(axis=1),
+        "degree": _degree(neighbors),
     }
 
 
@@ -407,9 +407,11 @@ def prune_spurs(tri, nodes, radius, p: Params):
     n_shells = int(shell.max()) + 1
     starts = np.flatnonzero(np.r_[True, shell[1:] != shell[:-1]])
     widest = np.repeat(np.maximum.reduceat(radius, starts), np.diff(np.r_[starts, len(shell)]))
-    for _ in range(p.prune_passes):
-        live = _live(nbr, keep)
-        degree = (live >= 0).sum(axis=1)
+    live, degree = nbr, tri["degree"]  # all kept in the first round
+    for round_ in range(p.prune_passes):
+        if round_:
+            live = _live(nbr, keep)
+            degree = _degree(live)
         leaves = np.flatnonzero(keep & (degree == 1))
         visited, owner, length, junction = _branches(leaves, live, degree, tri["edge"],
                                                      p.prune_ratio * widest)
@@ -423,6 +425,13 @@ def prune_spurs(tri, nodes, radius, p: Params):
     counts = np.bincount(shell[keep], minlength=n_shells)
     keep |= counts[shell] < 3
     return keep
+
+
+def _degree(nbr):
+    """Neighbours of each vertex, from its (T, 3) slots (-1: none); the sum of
+    the three columns is much cheaper than a row sum."""
+    slot = (nbr >= 0).view(np.uint8)
+    return (slot[:, 0] + slot[:, 1] + slot[:, 2]).astype(np.int64)
 
 
 def _live(nbr, keep):
@@ -667,24 +676,18 @@ def _farthest(score, shell, keep):
 
 
 def _walk(end, pred, present):
+    """Vertices (S, K) from each end back to its sweep's source, -1 padded."""
+    pred = np.append(pred, -1)  # the extra slot takes the -1s
     steps = [np.where(present, end, -1)]
-    cur = steps[0]
-    while True:
-        nxt = np.where(cur >= 0, pred[np.clip(cur, 0, None)], -1)
-        nxt[nxt < 0] = -1
-        if (nxt < 0).all():
-            break
+    while (nxt := pred.take(steps[-1])).max(initial=-1) >= 0:
         steps.append(nxt)
-        cur = nxt
     return np.stack(steps, axis=1)
 
 
 def _path_values(path, n_nodes, nodes, radius, degree):
     """Points (S, K, 2), inscribed radii, tree degrees and arc lengths
     (S, K) along padded paths."""
-    P = _gather(nodes, path, n_nodes)
-    R = _gather(radius[:, None], path, n_nodes)[..., 0]
-    D = _gather(degree[:, None].astype(float), path, n_nodes)[..., 0]
+    P, R, D = _gather(path, n_nodes, nodes, radius, degree)
     return P, R, D, _arclength(P)
 
 
@@ -701,20 +704,24 @@ def _set_rows(a, rows, values):
     return a
 
 
-def _gather(values, path, n_nodes):
-    """Per-path arrays (S, K, d); padding repeats each path's last node."""
+def _gather(path, n_nodes, *values):
+    """Per-path float arrays (S, K, ...) of each of ``values``; padding
+    repeats each path's last node."""
     last = np.take_along_axis(path, np.clip(n_nodes - 1, 0, None)[:, None], axis=1)
-    safe = np.where(path >= 0, path, last)
-    out = values[np.clip(safe, 0, None)].astype(float)
-    out[n_nodes == 0] = np.nan
+    safe = np.clip(np.where(path >= 0, path, last), 0, None)
+    out = []
+    for v in values:
+        out.append(v.take(safe, axis=0).astype(float, copy=False))
+        out[-1][n_nodes == 0] = np.nan
     return out
 
 
-def _reverse(a, n_nodes):
-    """Paths (S, K, d) in reverse order; padding repeats the new last node."""
-    k = np.arange(a.shape[1])[None, :]
-    idx = np.where(k < n_nodes[:, None], n_nodes[:, None] - 1 - k, 0)
-    return np.take_along_axis(a, np.clip(idx, 0, None)[..., None], axis=1)
+def _reverse(n_nodes, *paths):
+    """Paths (S, K, ...) in reverse order; padding repeats the new last node."""
+    S, K = paths[0].shape[:2]
+    k = np.arange(K)[None, :]
+    flat = np.where(k < n_nodes[:, None], n_nodes[:, None] - 1 - k, 0) + K * np.arange(S)[:, None]
+    return [a.reshape((S * K,) + a.shape[2:]).take(flat, axis=0) for a in paths]
 
 
 def _arclength(P):
