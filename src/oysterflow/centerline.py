@@ -287,7 +287,10 @@ def triangulate(rings):
     dict
         ``points`` (V, 2), ``triangles`` (T, 3) and ``neighbors`` (T, 3) as
         global indices (-1: no neighbour), ``shell`` (T,) and ``degree`` (T,),
-        the number of neighbours of each triangle in the dual tree.
+        the number of neighbours of each triangle in the dual tree; ``start``
+        (the first triangle of each triangulated shell) and ``group`` (T,),
+        the rank of each triangle's shell among them, for per-shell
+        reductions.
     """
     n = rings.shape[1]
     segments = np.c_[np.arange(n), (np.arange(n) + 1) % n]
@@ -308,12 +311,14 @@ def triangulate(rings):
             shell.append(i)
     if not tris:
         empty = np.zeros((0, 3), dtype=np.int64)
+        none = np.zeros(0, dtype=np.int64)
         return {"points": np.zeros((0, 2)), "triangles": empty, "neighbors": empty,
-                "shell": np.zeros(0, dtype=np.int64), "degree": np.zeros(0, dtype=np.int64)}
+                "shell": none, "degree": none, "start": none, "group": none}
     # local indices of each shell's triangulation -> global ones
     n_tri = np.array([len(t) for t in tris])
     v_off = np.repeat(np.cumsum([0] + [len(v) for v in points[:-1]]), n_tri)[:, None]
-    t_off = np.repeat(np.cumsum(np.r_[0, n_tri[:-1]]), n_tri)[:, None]
+    start = np.cumsum(np.r_[0, n_tri[:-1]])
+    t_off = np.repeat(start, n_tri)[:, None]
     neighbors = np.concatenate(nbrs)
     neighbors = np.where(neighbors >= 0, neighbors + t_off, -1)
     return {
@@ -322,6 +327,8 @@ def triangulate(rings):
         "neighbors": neighbors,
         "shell": np.repeat(shell, n_tri),
         "degree": _degree(neighbors),
+        "start": start,
+        "group": np.repeat(np.arange(len(n_tri)), n_tri),
     }
 
 
@@ -405,8 +412,7 @@ def prune_spurs(tri, nodes, radius, p: Params):
         return keep
     nbr, shell = tri["neighbors"], tri["shell"]
     n_shells = int(shell.max()) + 1
-    starts = np.flatnonzero(np.r_[True, shell[1:] != shell[:-1]])
-    widest = np.repeat(np.maximum.reduceat(radius, starts), np.diff(np.r_[starts, len(shell)]))
+    widest = np.maximum.reduceat(radius, tri["start"]).take(tri["group"])
     live, degree = nbr, tri["degree"]  # all kept in the first round
     for round_ in range(p.prune_passes):
         if round_:
@@ -494,14 +500,14 @@ def longest_paths(tri, radius, keep=None):
     shell = tri["shell"]
     n_shells = int(shell.max()) + 1 if len(shell) else 0
     # the widest vertex, near the middle of the shell, starts a shallow first sweep
-    starts = _farthest(radius, shell, keep) if len(shell) else np.zeros(0, dtype=np.int64)
+    starts = _farthest(radius, tri, keep) if len(shell) else np.zeros(0, dtype=np.int64)
     present = np.zeros(n_shells, dtype=bool)
     present[shell[starts]] = True
     dist, _ = _sweep(live, tri["edge"], starts)
-    far = _farthest(dist + radius, shell, keep)
+    far = _farthest(dist + radius, tri, keep)
     dist, parent = _sweep(live, tri["edge"], far)
     end = np.full(n_shells, -1)
-    end[present] = _farthest(dist + radius, shell, keep)
+    end[present] = _farthest(dist + radius, tri, keep)
     path = _walk(end, parent, present)
     return path, (path >= 0).sum(axis=1)
 
@@ -664,13 +670,11 @@ def _slots(vertices):
     return vertices[:, None] * 3 + np.arange(3)
 
 
-def _farthest(score, shell, keep):
-    """Index of the highest score of each shell that has kept vertices
-    (vertices are grouped by shell)."""
+def _farthest(score, tri, keep):
+    """Index of the highest score of each shell that has kept vertices."""
     score = np.where(keep & (score >= 0), score, -np.inf)
-    starts = np.flatnonzero(np.r_[True, shell[1:] != shell[:-1]])
-    best = np.maximum.reduceat(score, starts)
-    top = np.flatnonzero(score == np.repeat(best, np.diff(np.r_[starts, len(score)])))
+    top = np.flatnonzero(score == np.maximum.reduceat(score, tri["start"]).take(tri["group"]))
+    shell = tri["shell"]
     first = top[np.r_[True, shell[top][1:] != shell[top][:-1]]]
     return first[np.isfinite(score[first])]
 
@@ -900,8 +904,8 @@ def _extended_path(P, n_nodes, ext_a, ext_b):
     S, K = P.shape[:2]
     m = n_nodes - ext_a["cut"] - ext_b["cut"]
     j = np.arange(K + 2)[None, :]
-    src = np.clip(ext_a["cut"][:, None] + j - 1, 0, K - 1)
-    out = np.take_along_axis(P, src[..., None], axis=1)
+    src = np.clip(ext_a["cut"][:, None] + j - 1, 0, K - 1) + K * np.arange(S)[:, None]
+    out = P.reshape(S * K, 2).take(src, axis=0)
     out[:, 0] = ext_a["hit"]
     tail = j >= (m[:, None] + 1)
     return np.where(tail[..., None], ext_b["hit"][:, None, :], out)
@@ -940,10 +944,7 @@ def smooth(path, p: Params, n_in=64):
 
 def _inside(points, outlines):
     """Whether all points (S, m, 2) of each shell lie inside its outline."""
-    S, m = points.shape[:2]
-    inside = shapely.contains_xy(np.repeat(outlines, m), points[..., 0].ravel(),
-                                 points[..., 1].ravel())
-    return inside.reshape(S, m).all(axis=1)
+    return shapely.contains_xy(outlines[:, None], points[..., 0], points[..., 1]).all(axis=1)
 
 
 def _orient(cum, R, n_nodes, p: Params):
