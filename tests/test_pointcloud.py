@@ -101,6 +101,18 @@ def test_decoding_errors_name_the_file(clouds, tmp_path):
             pass
 
 
+def test_damaged_laz_chunk_names_the_file(tmp_path):
+    # The chunk table is intact; 2 kB inside the second chunk are garbage.
+    path = write_las(tmp_path / "e.laz", plane_points(120_000), CRS)
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 2000] = np.random.default_rng(0).bytes(2000)
+    path.write_bytes(bytes(data))
+    with pytest.raises(OysterflowError, match="e.laz: cannot decode points"):
+        for _ in pointcloud.iter_records(path):
+            pass
+
+
 def test_crs_rules(tmp_path):
     assert pointcloud.crs_transform(CRS, CRS) is None
     with pytest.raises(OysterflowError, match="CRS mismatch"):
