@@ -176,3 +176,20 @@ def test_bbox_reads_only_the_outlines_it_meets(tmp_path, fmt):
     o = read_outlines(path, bbox=box)
     assert 0 < len(o) < 30
     assert sorted(o.ids) == sorted(expected)
+
+
+def test_the_command_reads_and_writes_without_pandas(tmp_path):
+    # pandas costs 0.3-0.5 s of each job's start-up, and the command has no use for it.
+    path = tmp_path / "o.gpkg"
+    outline = synth.shell(center=(500000, 5300000)).outline
+    write_vector(path, np.array([outline], dtype=object), {"shell_id": np.array([1])}, crs=CRS)
+    argv = ["oysterflow", "tiles", str(path), "-o", str(tmp_path / "t.parquet")]
+    script = ("import sys\n"
+              "from oysterflow.cli import entry_point\n"
+              f"sys.argv = {argv!r}\n"
+              "code = entry_point()\n"
+              "names = {m.split('.')[0] for m in sys.modules}\n"
+              "print(code, sorted(names & {'pandas', 'geopandas'}))\n")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert proc.stdout.split() == ["0", "[]"], proc.stderr
+    assert pq.read_metadata(tmp_path / "t.parquet").num_rows == 1

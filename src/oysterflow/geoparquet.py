@@ -137,8 +137,8 @@ def read(path, geometry_column: str | None = None):
     crs : pyproj.CRS or None
     """
     path = Path(path)
-    try:
-        table = pq.read_table(path)
+    try:  # not pq.read_table: its dataset layer imports pandas, 0.2-0.3 s of every job
+        table = pq.ParquetFile(path).read()
     except (OSError, pa.ArrowInvalid) as exc:
         raise OysterflowError(f"cannot read GeoParquet file {path}: {exc}") from None
     meta = table.schema.metadata or {}

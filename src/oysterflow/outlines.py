@@ -14,7 +14,6 @@ Feature-level problems never stop a run: each feature gets a ``status``
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,9 +23,6 @@ import shapely
 from oysterflow.errors import OysterflowError
 
 ID_CANDIDATES = ("shell_id", "id", "fid")
-# The oysterflow command sets this: pyogrio is then imported without geopandas (_pyogrio).
-LEAN_IMPORT = False
-
 # Below this isoperimetric quotient (4*pi*A/P^2; a circle is 1, a 10:1 ellipse
 # about 0.3) an outline is a sliver, not a shell.
 MIN_COMPACTNESS = 0.01
@@ -181,7 +177,7 @@ def _read_features(path, layer, what, bbox=None):
             near = shapely.intersects(shapely.envelope(geometry), shapely.box(*bbox))
             geometry, columns = geometry[near], [c[near] for c in columns]
         return meta, None, geometry, columns
-    pyogrio = _pyogrio()
+    import pyogrio
     try:
         meta, fids, wkb, field_data = pyogrio.raw.read(
             path, layer=layer, return_fids=True, bbox=None if bbox is None else tuple(bbox))
@@ -190,23 +186,6 @@ def _read_features(path, layer, what, bbox=None):
     except pyogrio.errors.DataSourceError as exc:
         raise OysterflowError(f"cannot read {what} from {path}: {exc}") from None
     return meta, fids, shapely.from_wkb(wkb), field_data
-
-
-def _pyogrio():
-    """The pyogrio module; with :data:`LEAN_IMPORT`, imported without its geopandas and
-    pandas support, which it loads whenever they are installed (0.35 s of a command's
-    start-up) and oysterflow, using the raw API only, never needs."""
-    if LEAN_IMPORT and "pyogrio" not in sys.modules:
-        hidden = [name for name in ("geopandas", "pandas") if name not in sys.modules]
-        sys.modules.update(dict.fromkeys(hidden))  # None: importing them fails
-        try:
-            import pyogrio
-        finally:
-            for name in hidden:
-                del sys.modules[name]
-    import pyogrio
-
-    return pyogrio
 
 
 def _ids(values, fids, meta, id_field, path):
@@ -364,7 +343,9 @@ def write_vector(path, geometries, fields: dict, crs=None, layer=None) -> None:
         from pyproj import CRS
 
         crs_wkt = CRS.from_user_input(crs).to_wkt()
-    _pyogrio().raw.write(
+    import pyogrio
+
+    pyogrio.raw.write(
         str(path),
         geometry=shapely.to_wkb(geometries),
         field_data=[np.asarray(v) for v in fields.values()],

@@ -72,14 +72,27 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-def entry_point() -> int:
-    """The ``oysterflow`` command: :func:`main` in a process of its own, which uses
-    pyogrio's raw API only and so may import it without geopandas
-    (:func:`oysterflow.outlines._pyogrio`). Called as a function, :func:`main`
-    leaves pyogrio as any other caller would import it."""
-    from oysterflow import outlines
+# The command never uses pandas, but pyogrio (through geopandas) and pyarrow (in
+# pa.array and to_numpy) import it whenever it is installed: 0.3-0.5 s of each job.
+NEVER_IMPORTED = ("pandas", "geopandas")
 
-    outlines.LEAN_IMPORT = True
+
+class _NeverImported:
+    """A meta path finder that makes importing :data:`NEVER_IMPORTED` fail, as if
+    they were not installed (pyogrio and pyarrow then go without them)."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in NEVER_IMPORTED:
+            raise ModuleNotFoundError(f"{name} is not used by the oysterflow command",
+                                      name=name)
+        return None
+
+
+def entry_point() -> int:
+    """The ``oysterflow`` command: :func:`main` in a process of its own, where
+    pandas and geopandas are never imported (:data:`NEVER_IMPORTED`). Called as
+    a function, :func:`main` leaves imports as any other caller would have them."""
+    sys.meta_path.insert(0, _NeverImported())
     return main()
 
 

@@ -11,6 +11,7 @@ import json
 import time
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from oysterflow.cli.clip import META, read_lines
@@ -30,8 +31,8 @@ def add_arguments(parser):
 
 def read_clipped(path, ids):
     try:
-        table = pq.read_table(path)
-    except OSError as exc:
+        table = pq.ParquetFile(path).read()
+    except (OSError, pa.ArrowInvalid) as exc:
         raise OysterflowError(f"cannot read clipped points {path}: {exc}") from None
     meta = json.loads((table.schema.metadata or {}).get(META, b"null"))
     if meta is None:
