@@ -24,12 +24,15 @@ import tempfile
 import time
 from pathlib import Path
 
+from oysterflow import tiling
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 OYSTERFLOW = str(BIN / "oysterflow")
 SNAKEMAKE = str(BIN / "snakemake")
-# What a tile job imports before it does any work.
-TILE_IMPORTS = ("import oysterflow.cli.tile, oysterflow.centerline, oysterflow.lift, "
+# What a tile job imports before it does any work (pandas hidden, as the command has it).
+TILE_IMPORTS = ("import oysterflow.cli; oysterflow.cli.hide_unused_imports(); "
+                "import oysterflow.cli.tile, oysterflow.centerline, oysterflow.lift, "
                 "oysterflow.clip, oysterflow.clean, oysterflow.tiling, oysterflow.outlines, "
                 "oysterflow.geoparquet, pyogrio, scipy.spatial")
 
@@ -48,7 +51,6 @@ def in_process_work(index, outlines, points_dir, tiles) -> dict:
     """Seconds per tile of the tile job's work alone, in this process (no start-up)."""
     import numpy as np
 
-    from oysterflow import tiling
     from oysterflow.centerline import centerlines
     from oysterflow.clean import Cleaning
     from oysterflow.lift import Lifting, lift_shells
@@ -130,15 +132,15 @@ def parse_time(work: Path, n_outlines: int):
                       "reference: null\n")
     base = [SNAKEMAKE, "-s", ROOT / "Snakefile", "--directory", reef_dir, "--configfile",
             config]
+    # At the default tile size, as the config has it: an index of another size is ignored.
     subprocess.run([OYSTERFLOW, "tiles", reef_dir / "outlines.gpkg", "-o",
-                    reef_dir / "results" / "tiles.parquet", "--tile-size", "2.0"],
-                   check=True, capture_output=True)
+                    reef_dir / "results" / "tiles.parquet"], check=True, capture_output=True)
     n_tiles = pq_rows(reef_dir / "results" / "tiles.parquet")
     rules = wall(base + ["--list-rules"], repeat=3)
     current = wall(base + ["-n"], repeat=3)
     (reef_dir / "outlines.gpkg").touch()  # newer than the index: digests computed at parse
     stale = wall(base + ["-n"], repeat=1)
-    print(f"\n{n_outlines} outlines, {n_tiles} tiles of 2 m:")
+    print(f"\n{n_outlines} outlines, {n_tiles} tiles of {tiling.DEFAULT_TILE_SIZE:g} m:")
     print(f"snakemake --list-rules (start-up, config check):  {rules:.2f} s")
     print(f"snakemake -n, tile index current:                 {current:.2f} s "
           f"(+{current - rules:.2f} s over --list-rules, DAG of {n_tiles} tiles included)")

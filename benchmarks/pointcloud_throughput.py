@@ -215,7 +215,8 @@ def main():
                                   "-o", str(work / f"rss-{mode}.parquet")])
             print(f"peak RSS tile (largest tile {big}, {n_big:,} points, {mode}): {rss:.2f} GB, "
                   f"{wall:.1f} s")
-        _, imports = measured([sys.executable, "-c", "import oysterflow.cli.tile, "
+        _, imports = measured([sys.executable, "-c", "import oysterflow.cli; "
+                               "oysterflow.cli.hide_unused_imports(); import oysterflow.cli.tile, "
                                "oysterflow.centerline, oysterflow.lift, oysterflow.geoparquet, "
                                "pyogrio"])
         print(f"process start-up: {start:.2f} s to parse arguments, {imports:.2f} s with the "

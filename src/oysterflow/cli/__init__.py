@@ -88,11 +88,17 @@ class _NeverImported:
         return None
 
 
+def hide_unused_imports() -> None:
+    """Make importing :data:`NEVER_IMPORTED` fail in this process, as the command does."""
+    if not any(isinstance(f, _NeverImported) for f in sys.meta_path):
+        sys.meta_path.insert(0, _NeverImported())
+
+
 def entry_point() -> int:
     """The ``oysterflow`` command: :func:`main` in a process of its own, where
-    pandas and geopandas are never imported (:data:`NEVER_IMPORTED`). Called as
-    a function, :func:`main` leaves imports as any other caller would have them."""
-    sys.meta_path.insert(0, _NeverImported())
+    pandas and geopandas are never imported (:func:`hide_unused_imports`). Called
+    as a function, :func:`main` leaves imports as any other caller would have them."""
+    hide_unused_imports()
     return main()
 
 
