@@ -365,8 +365,8 @@ def iter_records(path, chunk_size: int = DEFAULT_CHUNK, start: int = 0, stop=Non
     with the integer fields ``X``, ``Y``, ``Z``, and the header's scales and
     offsets. ``start`` and ``stop`` select the points ``start .. stop - 1``
     (a LAZ file seeks through its chunk table). A LAZ file is decoded by
-    lazrs on all cores in a background thread, one chunk ahead of the
-    caller (see :func:`_iter_laz`). Decoding errors (a file damaged inside
+    lazrs in a background thread, one chunk ahead of the caller (see
+    :func:`_iter_laz`). Decoding errors (a file damaged inside
     its point data) become an :class:`OysterflowError` naming the file.
     """
     import laspy
@@ -396,11 +396,13 @@ def iter_records(path, chunk_size: int = DEFAULT_CHUNK, start: int = 0, stop=Non
 def _iter_laz(path, header, chunk_size: int, start: int, stop: int):
     """Records of points ``start .. stop - 1`` of a LAZ file, decoded one chunk ahead.
 
-    laspy's LAZ reader feeds lazrs from a Python file object and so holds
-    the GIL while it decodes; here the compressed bytes are read with
-    ``os.pread`` and decoded by ``lazrs.decompress_points_with_chunk_table``,
-    which does not hold it, so the caller's work on one chunk overlaps the
-    decoding of the next. Point formats 6-10 decode only X, Y and Z.
+    The compressed bytes of a run of chunks are read with ``os.pread`` and
+    decoded by ``lazrs.decompress_points_with_chunk_table`` (on all cores),
+    which skips laspy's per-chunk overhead. lazrs holds the GIL while it
+    decodes, so the caller's work overlaps the decoding of the next run only
+    while it is inside numpy calls: decoding and routing the benchmark cloud
+    took 3.3 s this way against 3.5-3.8 s in turn. Point formats 6-10 decode
+    only X, Y and Z.
     """
     import os
     from concurrent.futures import ThreadPoolExecutor
