@@ -159,15 +159,21 @@ def _index():
     return table if table is not None else _compute_index()
 
 
+@cache
 def tile_table():
     """Tile id -> content digest of its outlines and halo (sorted by grid position)."""
     return dict(zip(_index()["tile"], _index()["digest"]))
 
 
+@cache
+def _outline_counts():
+    return dict(zip(_index()["tile"], _index()["n_outlines"]))
+
+
 def tile_priority(wildcards):
     """A tile job's priority: its number of outlines. The largest tiles start first,
     so that none is left to run alone at the end (both schedulers honour it)."""
-    return dict(zip(_index()["tile"], _index()["n_outlines"]))[wildcards.tile]
+    return _outline_counts()[wildcards.tile]
 
 
 def tiles(wildcards=None):
