@@ -160,20 +160,20 @@ def _index():
 
 
 @cache
+def _per_tile(column):
+    """Tile id -> one column of the tile index (sorted by grid position)."""
+    return dict(zip(_index()["tile"], _index()[column]))
+
+
 def tile_table():
     """Tile id -> content digest of its outlines and halo (sorted by grid position)."""
-    return dict(zip(_index()["tile"], _index()["digest"]))
-
-
-@cache
-def _outline_counts():
-    return dict(zip(_index()["tile"], _index()["n_outlines"]))
+    return _per_tile("digest")
 
 
 def tile_priority(wildcards):
     """A tile job's priority: its number of outlines. The largest tiles start first,
     so that none is left to run alone at the end (both schedulers honour it)."""
-    return _outline_counts()[wildcards.tile]
+    return _per_tile("n_outlines")[wildcards.tile]
 
 
 def tiles(wildcards=None):

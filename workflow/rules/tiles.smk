@@ -13,7 +13,8 @@
 #
 # The tiling pass (LAS/LAZ only) depends on the index by modification time: a
 # tile whose halo grew needs its new points, so the pass runs again whenever
-# the index changes. It writes only the points near an outline (--outlines). COPC input needs no pass: each tile reads its own bounds.
+# the index changes. It writes only the points near an outline (--outlines).
+# COPC input needs no pass: each tile reads its own bounds.
 
 
 rule tiles:
