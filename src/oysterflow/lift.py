@@ -123,7 +123,7 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
     if outliers is None:
         distance, nearest = plan.query(nodes)
     else:
-        distance, nearest = _nearest_inliers(plan, nodes, outliers)
+        distance, nearest = _nearest_inliers(plan, nodes, outliers, lifting.corridor)
     covered = distance <= lifting.corridor
     measured, z = np.flatnonzero(covered), xyz[nearest[covered], 2]
     jumps = height_jumps(z, lifting.jump, lifting.window)
@@ -140,24 +140,43 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
             float(np.linalg.norm(steps, axis=1).sum()))
 
 
-def _nearest_inliers(plan, nodes, outliers, candidates: int = 8):
-    """Nearest inlier (in plan) of each node: the first inlier among its nearest points."""
+def _nearest_inliers(plan, nodes, outliers, reach: float, candidates: int = 8):
+    """Nearest inlier (in plan) within ``reach`` of each node; distance inf where none is.
+
+    Most nearest points are inliers, so the ``candidates`` nearest points are
+    tested rank by rank, each rank only for the nodes still without an inlier;
+    a node whose candidates are all outliers then tests every point within reach.
+    """
     k = min(candidates, plan.n)
-    distance, index = plan.query(nodes, k=k)
-    distance, index = distance.reshape(len(nodes), k), index.reshape(len(nodes), k)
-    unique, where = np.unique(index, return_inverse=True)
-    ok = outliers.inliers(unique)[where.reshape(index.shape)]
-    first = ok.argmax(axis=1)
-    rows = np.arange(len(nodes))
-    distance, nearest = distance[rows, first], index[rows, first]
-    missing = ~ok.any(axis=1)
-    if missing.any():  # all candidates are outliers: search the inliers themselves
-        keep = np.flatnonzero(outliers.inliers())
-        distance[missing] = np.inf
-        if len(keep):
-            d, i = cKDTree(plan.data[keep]).query(nodes[missing])
-            distance[missing], nearest[missing] = d, keep[i]
+    # the bound is exclusive: nextafter keeps a point at exactly ``reach``
+    d, i = plan.query(nodes, k=k, distance_upper_bound=np.nextafter(reach, np.inf))
+    d, i = d.reshape(len(nodes), k), i.reshape(len(nodes), k)
+    distance, nearest = np.full(len(nodes), np.inf), np.zeros(len(nodes), dtype=np.int64)
+    todo = np.arange(len(nodes))
+    for rank in range(k):
+        todo = todo[np.isfinite(d[todo, rank])]  # no more points within reach
+        found = todo[_inliers(outliers, i[todo, rank])]
+        distance[found], nearest[found] = d[found, rank], i[found, rank]
+        todo = np.setdiff1d(todo, found, assume_unique=True)
+        if not len(todo):
+            return distance, nearest
+    balls = plan.query_ball_point(nodes[todo], reach)
+    owner = np.repeat(todo, [len(b) for b in balls])
+    near = np.concatenate(balls).astype(np.int64)
+    keep = _inliers(outliers, near)
+    owner, near = owner[keep], near[keep]
+    gap = np.hypot(*(plan.data[near] - nodes[owner]).T)
+    first = np.lexsort((gap, owner))
+    owner, near, gap = owner[first], near[first], gap[first]
+    lead = np.r_[True, owner[1:] != owner[:-1]]
+    distance[owner[lead]], nearest[owner[lead]] = gap[lead], near[lead]
     return distance, nearest
+
+
+def _inliers(outliers, index) -> np.ndarray:
+    """Inlier mask of points ``index`` (repeats tested once)."""
+    unique, where = np.unique(index, return_inverse=True)
+    return outliers.inliers(unique)[where]
 
 
 def corridor_points(index: CellIndex, outline, line, corridor: float) -> np.ndarray:
