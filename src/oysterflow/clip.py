@@ -55,11 +55,11 @@ class CellIndex:
         self.cell = cell
         self.nx, self.ny = math.floor(w / cell) + 1, math.floor(h / cell) + 1
         keys = self._keys(xyz)
+        # A cell's points are one slice of ``order``; the coordinates are gathered
+        # only for the cells a query meets (a tile-wide copy in cell order cost
+        # more than all the queries of a tile).
         self.order = np.argsort(keys, kind="stable")
-        # x, y, z in cell order, each contiguous: a cell's points are one slice
-        self.points = np.empty((3, n))
-        for k in range(3):
-            np.take(xyz[:, k], self.order, out=self.points[k])
+        self.x, self.y, self.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
         self.counts = np.bincount(keys, minlength=self.nx * self.ny)
         self.starts = np.zeros(self.nx * self.ny + 1, dtype=np.int64)
         np.cumsum(self.counts, out=self.starts[1:])
@@ -79,29 +79,29 @@ class CellIndex:
 
     def in_bounds(self, bounds) -> np.ndarray:
         """Indices of the points inside ``(xmin, ymin, xmax, ymax)`` (in cell order)."""
-        pos = self._positions(self._cells(bounds)[0])
-        x, y = self.points[0, pos], self.points[1, pos]
+        index = self.order[self._positions(self._cells(bounds)[0])]
+        x, y = self.x[index], self.y[index]
         xmin, ymin, xmax, ymax = bounds
-        return self.order[pos[(x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)]]
+        return index[(x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)]
 
     def within(self, polygon) -> np.ndarray:
         """Indices of the points inside ``polygon`` (boundary excluded, grouped by cell)."""
-        return self.order[self._inside(polygon)]
+        inner, edge = self._classify(polygon)
+        return np.concatenate([self.order[self._positions(inner)], self._test(polygon, edge)])
 
     def points_within(self, polygon) -> np.ndarray:
         """Coordinates of the points inside ``polygon``, ``(m, 3)``."""
-        return self.points[:, self._inside(polygon)].T
+        index = self.within(polygon)
+        out = np.empty((3, len(index)))
+        for k, column in enumerate((self.x, self.y, self.z)):
+            np.take(column, index, out=out[k])
+        return out.T
 
     def count_within(self, polygon) -> int:
         """Number of points inside ``polygon``; the cells inside it are counted
         without touching their points."""
         inner, edge = self._classify(polygon)
         return int(self.counts[inner].sum()) + int(self._test(polygon, edge).size)
-
-    def _inside(self, polygon) -> np.ndarray:
-        """Positions (in cell order) of the points inside ``polygon``."""
-        inner, edge = self._classify(polygon)
-        return np.concatenate([self._positions(inner), self._test(polygon, edge)])
 
     def _cells(self, bounds):
         """Keys and grid columns/rows of the non-empty cells meeting ``bounds``."""
@@ -133,9 +133,9 @@ class CellIndex:
         return keys[inner], keys[edge]
 
     def _test(self, polygon, keys) -> np.ndarray:
-        """Positions of the points of cells ``keys`` that lie inside ``polygon``."""
-        pos = self._positions(keys)
-        return pos[shapely.contains_xy(polygon, self.points[0, pos], self.points[1, pos])]
+        """Indices of the points of cells ``keys`` that lie inside ``polygon``."""
+        index = self.order[self._positions(keys)]
+        return index[shapely.contains_xy(polygon, self.x[index], self.y[index])]
 
     def _positions(self, keys) -> np.ndarray:
         """Positions (in cell order) of all points of the cells ``keys``."""
