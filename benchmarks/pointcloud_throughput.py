@@ -5,8 +5,8 @@ Generates (once, cached in --work-dir) a synthetic reef cloud of at least
 
 1. the bare decode: laspy + lazrs (``LazBackend.LazrsParallel``), all points
    (and, for reference, the same decode through oysterflow's own reader);
-2. the chain: tile index -> tile-points pass (points near outlines only, as
-   the workflow's ``tile-points --outlines --workers 1``) -> per tile read
+2. the chain: tile index -> tile-points pass (points near outlines only, on
+   all CPUs, as the workflow's ``tile-points --outlines --threads 2``) -> per tile read
    + clean(outlier) + clip + lift, with the tiles run on 2 worker processes,
    largest first, as ``snakemake --cores 2`` runs them (the tile rule's
    priority); the 2D central lines are computed once beforehand and timed on

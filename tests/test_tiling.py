@@ -104,7 +104,7 @@ def test_tile_points_pass_writes_each_tiles_halo_points(scattered, tmp_path):
     assert not list((tmp_path / "tiles").glob(".*"))
 
 
-def test_tile_files_hold_the_same_points_whatever_the_number_of_workers(scattered, tmp_path):
+def test_tile_files_hold_the_same_points_whatever_the_workers_and_threads(scattered, tmp_path):
     t = tiling.tile_index(scattered, tile_size=2.0)
     rng = np.random.default_rng(5)
     paths = [write_las(tmp_path / f"c{k}.laz", np.c_[rng.uniform(-0.5, 6.5, (n, 2)),
@@ -112,15 +112,15 @@ def test_tile_files_hold_the_same_points_whatever_the_number_of_workers(scattere
              for k, n in enumerate((30000, 11000))]
     files, tr = pointcloud.check_cloud(paths, "EPSG:25833")
     written = {}
-    for workers in (1, 3):
-        out = tmp_path / f"w{workers}"
+    for workers, threads in ((1, 1), (3, 1), (1, 3)):
+        out = tmp_path / f"w{workers}t{threads}"
         counts = tiling.write_tile_points(files, tr, t, out, chunk_size=7000, workers=workers,
-                                          outlines=scattered)
-        written[workers] = {name: sorted(map(tuple, tiling.read_points(out / f"{name}.xyz")))
-                            for name in t["tile"]}
+                                          threads=threads, outlines=scattered)
+        written[workers, threads] = {
+            name: sorted(map(tuple, tiling.read_points(out / f"{name}.xyz"))) for name in t["tile"]}
         assert sum(counts.values()) > 0
         assert not list(out.glob(".*"))
-    assert written[1] == written[3]
+    assert written[1, 1] == written[3, 1] == written[1, 3]
 
 
 def test_reprojected_cloud_is_routed_in_the_outlines_crs(scattered, tmp_path):

@@ -330,7 +330,8 @@ class TileRouter:
 
 
 def write_tile_points(files, transforms, tiles: dict, out_dir, chunk_size: int = 2_000_000,
-                      report=None, outlines=None, workers: int = 1) -> dict:
+                      report=None, outlines=None, workers: int = 1,
+                      threads: int | None = None) -> dict:
     """One streaming pass over LAS/LAZ files writing each tile's points.
 
     Parameters
@@ -354,6 +355,10 @@ def write_tile_points(files, transforms, tiles: dict, out_dir, chunk_size: int =
         share of the points (laspy holds the GIL while it decodes, so threads
         would not overlap). The files hold the same points whatever the
         number (in another order, on which no result depends).
+    threads : int, optional
+        Threads routing each decoded chunk of a worker, a part each (numpy
+        releases the GIL, so they run side by side between two decodes).
+        Default: the CPUs this process may use, shared among the workers.
 
     Returns
     -------
@@ -366,14 +371,17 @@ def write_tile_points(files, transforms, tiles: dict, out_dir, chunk_size: int =
     router = TileRouter(tiles, outlines)
     names = tiles["tile"]
     shares = _shares(files, workers, chunk_size)
+    if threads is None:
+        threads = max(1, len(os.sched_getaffinity(0)) // len(shares))
     tmp = [[out_dir / f".{name}.xyz.{os.getpid()}.{w}.tmp" for name in names]
            for w in range(len(shares))]
     try:
         if len(shares) == 1:
-            counts = [_pass_share(router, files, transforms, chunk_size, report, shares[0],
-                                  tmp[0], "")]
+            counts = [_pass_share(router, files, transforms, chunk_size, threads, report,
+                                  shares[0], tmp[0], "")]
         else:
-            counts = _parallel_pass(router, files, transforms, chunk_size, report, shares, tmp)
+            counts = _parallel_pass(router, files, transforms, chunk_size, threads, report,
+                                    shares, tmp)
         total = np.sum(counts, axis=0)
         for t, name in enumerate(names):
             _join_parts([paths[t] for paths in tmp], total[t])
@@ -403,8 +411,11 @@ def _shares(files, workers: int, chunk_size: int) -> list:
     return shares
 
 
-def _pass_share(router, files, transforms, chunk_size, report, share, paths, label):
+def _pass_share(router, files, transforms, chunk_size, threads, report, share, paths, label):
     """Route one share of the points into the tile files ``paths``; returns the counts."""
+    from concurrent.futures import ThreadPoolExecutor
+    from functools import partial
+
     from oysterflow.pointcloud import iter_records
 
     counts = np.zeros(len(paths), dtype=np.int64)
@@ -412,18 +423,23 @@ def _pass_share(router, files, transforms, chunk_size, report, share, paths, lab
         _write_header(path, 0)
     todo = sum(stop - start for _, start, stop in share)
     done = 0
-    for i, start, stop in share:
-        for records, scales, offsets in iter_records(files[i].path, chunk_size, start, stop):
-            columns, rows, scales, offsets = _routed(router, records, scales, offsets,
-                                                     transforms[i])
-            for t, block in _by_tile(columns, rows, len(paths)):
-                with open(paths[t], "ab") as out:
-                    _write_block(out, block, scales, offsets)
-                counts[t] += block.shape[1]
-            done += len(records)
-            if report is not None:
-                report(f"tile-points: {done:,} / {todo:,} points{label} read "
-                       f"({100 * done / max(todo, 1):.0f}%)")
+    with ThreadPoolExecutor(threads) as pool:
+        for i, start, stop in share:
+            for records, scales, offsets in iter_records(files[i].path, chunk_size, start, stop):
+                # Parts in file order: the tile files do not depend on the number of threads.
+                # A CRS transform (pyproj) is not shared between threads.
+                parts = np.array_split(records, 2 * threads if transforms[i] is None else 1)
+                route = partial(_routed, router, scales=scales, offsets=offsets,
+                                transform=transforms[i])
+                for columns, rows, scale, offset in pool.map(route, parts):
+                    for t, block in _by_tile(columns, rows, len(paths)):
+                        with open(paths[t], "ab") as out:
+                            _write_block(out, block, scale, offset)
+                        counts[t] += block.shape[1]
+                done += len(records)
+                if report is not None:
+                    report(f"tile-points: {done:,} / {todo:,} points{label} read "
+                           f"({100 * done / max(todo, 1):.0f}%)")
     return counts
 
 
@@ -438,7 +454,7 @@ def _worker_share(job):
     return _pass_share(*_WORKER["state"], *job)
 
 
-def _parallel_pass(router, files, transforms, chunk_size, report, shares, tmp):
+def _parallel_pass(router, files, transforms, chunk_size, threads, report, shares, tmp):
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -446,7 +462,8 @@ def _parallel_pass(router, files, transforms, chunk_size, report, shares, tmp):
     methods = multiprocessing.get_all_start_methods()
     context = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
     with ProcessPoolExecutor(len(shares), mp_context=context, initializer=_start_worker,
-                             initargs=(router, files, transforms, chunk_size, report)) as pool:
+                             initargs=(router, files, transforms, chunk_size, threads,
+                                       report)) as pool:
         labels = [f" of share {w + 1}/{len(shares)}" for w in range(len(shares))]
         return list(pool.map(_worker_share, zip(shares, tmp, labels, strict=True)))
 

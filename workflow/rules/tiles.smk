@@ -50,7 +50,8 @@ rule tile_points:
         outline_options=outline_options(),
     log:
         "logs/tile_points.log",
-    threads: 1
+    # lazrs decodes on every CPU it may use: the job says so
+    threads: workflow.cores
     conda:
         "../envs/oysterflow.yaml"
     resources:
@@ -58,7 +59,7 @@ rule tile_points:
         runtime=120,
     shell:
         "oysterflow tile-points {input.points} --tiles {input.tiles} --out-dir {output}"
-        " --outlines {input.outlines} {params.outline_options} --workers {threads}"
+        " --outlines {input.outlines} {params.outline_options} --threads {threads}"
         " {params.crs_options} > {log} 2>&1"
 
 

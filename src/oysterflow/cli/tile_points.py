@@ -9,6 +9,7 @@ the pass has finished. COPC input needs no such pass: give the COPC file to
 
 from __future__ import annotations
 
+import os
 import time
 
 from oysterflow.errors import OysterflowError
@@ -27,9 +28,12 @@ def add_arguments(parser):
     parser.add_argument("--outlines", default=None,
                         help="the outline file of the index: write only the points near an "
                         "outline (every point a shell can use) instead of whole halos")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="CPUs the pass may use: LAZ is decoded and each chunk routed on "
+                        "this many threads (default: the CPUs this process may use)")
     parser.add_argument("--workers", type=int, default=1,
-                        help="processes sharing the pass, each decoding a share of the points; "
-                        "for machines with cores to spare (default: %(default)s)")
+                        help="processes sharing the pass, each decoding a share of the points "
+                        "with threads / workers threads (default: %(default)s)")
     parser.add_argument("--layer", default=None, help="layer of --outlines")
     parser.add_argument("--id-field", default=None, help="id field of --outlines")
 
@@ -51,10 +55,14 @@ def run(args):
         if indexed != set(outlines.ids.astype(str)):
             raise OysterflowError(f"{args.outlines} does not hold the outlines {args.tiles} was "
                                   "made of; re-run `oysterflow tiles`")
-    if args.workers < 1:
-        raise OysterflowError("--workers must be at least 1")
+    if args.workers < 1 or (args.threads is not None and args.threads < 1):
+        raise OysterflowError("--workers and --threads must be at least 1")
+    threads = args.threads or len(os.sched_getaffinity(0))
+    # lazrs decodes on a pool sized from this variable when it first decodes
+    os.environ.setdefault("RAYON_NUM_THREADS", str(max(1, threads // args.workers)))
     counts = tiling.write_tile_points(files, transforms, tiles, args.out_dir, args.chunk_size,
-                                      Throttled(), outlines, args.workers)
+                                      Throttled(), outlines, args.workers,
+                                      max(1, threads // args.workers))
     empty = [t for t, c in counts.items() if c == 0]
     dt = time.perf_counter() - t0
     progress(f"tile-points: {sum(counts.values()):,} points written to {len(counts)} tiles in "
