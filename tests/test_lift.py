@@ -87,3 +87,20 @@ def test_ends_without_points_keep_the_line_on_the_outline():
     assert xyz[0].tolist() == pytest.approx([0.0, 0.005, 0.2])
     assert xyz[-1].tolist() == pytest.approx([0.1, 0.005, 0.2])
     assert n_nodes == 7 and n_jumps == 0  # nodes 0.02 ... 0.08 have a point within 1 cm
+
+
+def test_the_lift_does_not_depend_on_the_order_of_the_points():
+    rng = np.random.default_rng(2)
+    g = rng.uniform([0, -0.02], [0.3, 0.02], (6000, 2)).round(4)   # a 0.1 mm lattice: ties
+    z = 0.05 * np.sin(np.pi * g[:, 0] / 0.3) + rng.normal(0, 0.0005, len(g))
+    xyz = np.c_[g, z]
+    flying = rng.choice(len(g), 600, replace=False)                # some near the threshold
+    xyz[flying, 2] += rng.uniform(0, 0.01, len(flying))
+    outline, line = shapely.box(0, -0.02, 0.3, 0.02), shapely.LineString([(0, 0), (0.3, 0)])
+    orders = (np.arange(len(xyz)), rng.permutation(len(xyz)), np.arange(len(xyz))[::-1])
+    runs = [lift_shells(xyz[order], [outline], [line], Cleaning("outlier"), Lifting(step=0.002))
+            for order in orders]
+    assert runs[0]["status"][0] == "ok" and runs[0]["n_jumps"][0] == 0
+    lengths = [r["length_3d"][0] for r in runs]
+    assert lengths[0] == lengths[1] == lengths[2]
+    assert runs[0]["geometry"][0].equals_exact(runs[1]["geometry"][0], 0)
