@@ -185,6 +185,28 @@ def test_with_outlines_every_point_inside_an_outline_reaches_its_tile_and_few_ot
     assert len(idx) < 0.8 * len(whole)      # the bare reef between shells is not written
 
 
+def test_freehand_outlines_with_holes_and_slivers_keep_every_inside_point():
+    rng = np.random.default_rng(8)
+    polys = []
+    for k in range(12):                      # jagged rings of 600 vertices, as drawn in a GIS
+        a = np.linspace(0, 2 * np.pi, 600, endpoint=False)
+        r = 0.1 + 0.03 * np.sin(7 * a) + rng.uniform(-0.004, 0.004, 600)
+        ring = np.c_[r * np.cos(a), 0.4 * r * np.sin(a)] + (0.5 + (k % 4) * 1.3, 0.5 + k // 4)
+        hole = shapely.Point(ring.mean(axis=0)).buffer(0.02).exterior.coords
+        polys.append(shapely.Polygon(ring, [hole] if k % 2 else None))
+    polys.append(shapely.Polygon([(3.0, 3.0), (4.0, 3.003), (4.0, 3.004), (3.0, 3.001)]))
+    outlines = outlines_of(polys)
+    t = tiling.tile_index(outlines, tile_size=1.0)
+    xy = rng.uniform(0, 4.5, (400000, 2))
+    idx, rows = tiling.TileRouter(t, outlines).route(xy[:, 0], xy[:, 1])
+    got = set(zip(idx.tolist(), rows.tolist(), strict=True))
+    row_of = {name: r for r, name in enumerate(t["tile"])}
+    for i, polygon in enumerate(polys):
+        inside = np.flatnonzero(shapely.intersects_xy(polygon, xy[:, 0], xy[:, 1]))
+        assert len(inside)
+        assert {(int(p), row_of[t["assignment"][i]]) for p in inside} <= got
+
+
 def test_tile_points_cli_refuses_outlines_of_another_index(scattered, tmp_path, capsys):
     from oysterflow.cli import main
     from oysterflow.outlines import write_vector
