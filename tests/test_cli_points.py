@@ -125,6 +125,9 @@ def test_bad_inputs_get_clear_messages_and_no_output(demo, tmp_path, capsys):
     assert main(["tile-points", str(tmp_path / "empty.laz"), "--tiles",
                  str(tmp_path / "tiles.parquet"), "--out-dir", str(tmp_path / "pts")]) == 2
     assert "empty file" in capsys.readouterr().err
+    assert main(["tile-points", str(d / "cloud_1.laz"), "--tiles", str(tmp_path / "tiles.parquet"),
+                 "--out-dir", str(tmp_path / "pts"), "--threads", "0"]) == 2
+    assert "--threads must be at least 1" in capsys.readouterr().err
 
 
 def test_crs_mismatch_is_refused(demo, tmp_path, capsys):

@@ -377,7 +377,7 @@ def write_tile_points(files, transforms, tiles: dict, out_dir, chunk_size: int =
     names = tiles["tile"]
     shares = _shares(files, workers, chunk_size)
     if threads is None:
-        threads = max(1, len(os.sched_getaffinity(0)) // len(shares))
+        threads = max(1, available_cpus() // len(shares))
     tmp = [[out_dir / f".{name}.xyz.{os.getpid()}.{w}.tmp" for name in names]
            for w in range(len(shares))]
     try:
@@ -395,6 +395,14 @@ def write_tile_points(files, transforms, tiles: dict, out_dir, chunk_size: int =
         for path in (p for paths in tmp for p in paths):
             path.unlink(missing_ok=True)
     return dict(zip(names.tolist(), total.tolist(), strict=True))
+
+
+def available_cpus() -> int:
+    """CPUs this process may use: its affinity (set by SLURM, taskset), where the
+    OS keeps one, else all of them."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def _shares(files, workers: int, chunk_size: int) -> list:

@@ -57,7 +57,7 @@ def run(args):
                                   "made of; re-run `oysterflow tiles`")
     if args.workers < 1 or (args.threads is not None and args.threads < 1):
         raise OysterflowError("--workers and --threads must be at least 1")
-    threads = args.threads or len(os.sched_getaffinity(0))
+    threads = args.threads or tiling.available_cpus()
     # lazrs decodes on a pool sized from this variable when it first decodes
     os.environ.setdefault("RAYON_NUM_THREADS", str(max(1, threads // args.workers)))
     counts = tiling.write_tile_points(files, transforms, tiles, args.out_dir, args.chunk_size,
