@@ -195,7 +195,7 @@ def corridor_points(index: CellIndex, outline, line, corridor: float) -> np.ndar
     [1.0, 2.0]
     """
     strip = shapely.intersection(shapely.buffer(line, corridor), outline)
-    pts = np.ascontiguousarray(index.points_within(strip))
+    pts = index.points_within(strip)
     return pts[np.argsort(_coordinate_hash(pts))]
 
 

@@ -357,9 +357,9 @@ def write_tile_points(files, transforms, tiles: dict, out_dir, chunk_size: int =
         its shells can use) instead of its whole halo.
     workers : int
         Processes sharing the pass, each decoding and routing a contiguous
-        share of the points (laspy holds the GIL while it decodes, so threads
-        would not overlap). The files hold the same points whatever the
-        number (in another order, on which no result depends).
+        share of the points. The files hold the same points whatever the
+        number of workers and threads (in another order, on which no result
+        depends).
     threads : int, optional
         Threads routing each decoded chunk of a worker, a part each (numpy
         releases the GIL, so they run side by side between two decodes).
@@ -439,8 +439,8 @@ def _pass_share(router, files, transforms, chunk_size, threads, report, share, p
     with ThreadPoolExecutor(threads) as pool:
         for i, start, stop in share:
             for records, scales, offsets in iter_records(files[i].path, chunk_size, start, stop):
-                # Parts in file order: the tile files do not depend on the number of threads.
-                # A CRS transform (pyproj) is not shared between threads.
+                # The parts are written in turn: a tile gets the same points whatever the
+                # number of threads. A CRS transform (pyproj) is not shared between threads.
                 parts = np.array_split(records, 2 * threads if transforms[i] is None else 1)
                 route = partial(_routed, router, scales=scales, offsets=offsets,
                                 transform=transforms[i])
