@@ -32,3 +32,23 @@ def test_empty_tile_and_outline_outside_the_points():
     assert [len(i) for i in empty] == [0]
     pts = np.array([[0.5, 0.5, 0.0]])
     assert [len(i) for i in clip(pts, [shapely.box(5, 5, 6, 6)])] == [0]
+
+
+def test_outlines_with_holes_slivers_and_edges_on_the_cell_lines_clip_exactly():
+    rng = np.random.default_rng(7)
+    lattice = rng.integers(0, 3000, (300000, 2)) * 0.001       # many points on cell sides
+    xyz = np.c_[lattice, np.zeros(len(lattice))]
+    index = CellIndex(xyz, cell=0.01)
+    a = np.linspace(0, 2 * np.pi, 600, endpoint=False)
+    jagged = np.c_[np.cos(a), 0.4 * np.sin(a)] * (0.3 + 0.05 * np.sin(9 * a))[:, None]
+    polys = [
+        shapely.Polygon(jagged + 1.5, [shapely.Point(1.5, 1.5).buffer(0.05).exterior.coords]),
+        shapely.box(index.x0 + 0.25 * index.cell, 0.5, 2.0, 0.5 + 7.75 * index.cell),
+        shapely.Polygon([(0.2, 2.0), (2.8, 2.001), (2.8, 2.0015), (0.2, 2.0005)]),  # a sliver
+        shapely.MultiPolygon([shapely.box(0.1, 0.1, 0.3, 0.3), shapely.box(0.31, 0.1, 0.5, 0.3)]),
+    ]
+    for poly in polys:
+        want = np.flatnonzero(shapely.contains_xy(poly, xyz[:, 0], xyz[:, 1]))
+        assert len(want)
+        np.testing.assert_array_equal(np.sort(index.within(poly)), want)
+        assert index.count_within(poly) == len(want)

@@ -1,12 +1,14 @@
 """Clipping a tile's points to each shell outline (paper, step 6).
 
 The points are bucketed once into square cells (a radix sort on 16-bit cell
-keys). A shell then looks only at the cells under its bounding box, and sorts
-them with two vectorised predicates on the cells themselves: a cell inside
-the outline gives all its points, a cell apart from it none, and only the
-points of the cells its boundary crosses are tested, with
-:func:`shapely.contains_xy` in one call. No shapely object is ever made per
-point.
+keys), each cell split into 4 x 4 sub-cells. A shell then looks only at the
+cells under its bounding box: its boundary is traced through their
+sub-cells, a cell it does not meet gives all its points or none (its centre
+tells), and so does a sub-cell it does not meet; only the points of the
+sub-cells it meets are tested, with :func:`shapely.contains_xy` in one call
+(with the centres, a third of the tests of testing every point of the cells
+it meets, for the benchmark's 1.2 cm cells and 600-vertex outlines). No
+shapely object is ever made per point.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import shapely
 
 MAX_CELLS = 65535  # keys must fit in uint16 for numpy's radix sort
 SLACK = 1e-6  # m; cell boxes are grown by this, beyond any rounding of the bucketing
+SUBDIVIDE = 4  # sub-cells per cell side, for the points near an outline's boundary
 
 
 class CellIndex:
@@ -54,28 +57,37 @@ class CellIndex:
             cell *= 1.1
         self.cell = cell
         self.nx, self.ny = math.floor(w / cell) + 1, math.floor(h / cell) + 1
-        keys = self._keys(xyz)
+        keys, sub = self._keys(xyz)
         # A cell's points are one slice of ``order``; the coordinates are gathered
         # only for the cells a query meets (a tile-wide copy in cell order cost
         # more than all the queries of a tile).
         self.order = np.argsort(keys, kind="stable")
+        self.sub = np.take(sub, self.order)  # each point's sub-cell, in cell order
         self.x, self.y, self.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
         self.counts = np.bincount(keys, minlength=self.nx * self.ny)
         self.starts = np.zeros(self.nx * self.ny + 1, dtype=np.int64)
         np.cumsum(self.counts, out=self.starts[1:])
 
-    def _keys(self, xyz) -> np.ndarray:
-        """Cell key of each point, computed in one float buffer (fresh memory is
-        costly: a tile may hold tens of millions of points)."""
-        q = np.subtract(xyz[:, 0], self.x0)
-        q *= 1 / self.cell
-        # Cell keys stay in uint16 throughout: nx * ny <= 65535 cannot overflow.
-        keys = q.astype(np.uint16)
-        keys *= np.uint16(self.ny)
-        np.subtract(xyz[:, 1], self.y0, out=q)
-        q *= 1 / self.cell
-        keys += q.astype(np.uint16)
-        return keys
+    def _keys(self, xyz):
+        """Cell key and sub-cell (``SUBDIVIDE * column + row`` within the cell) of
+        each point, computed in one float buffer (fresh memory is costly: a tile
+        may hold tens of millions of points)."""
+        keys, sub = None, None
+        q = np.empty(len(xyz))
+        for axis, origin in ((0, self.x0), (1, self.y0)):
+            np.subtract(xyz[:, axis], origin, out=q)
+            q *= 1 / self.cell
+            # Cell keys stay in uint16 throughout: nx * ny <= 65535 cannot overflow.
+            whole = q.astype(np.uint16)
+            q -= whole  # exact: the fraction of the cell, in [0, 1)
+            q *= SUBDIVIDE
+            part = q.astype(np.uint8)
+            if keys is None:
+                keys, sub = whole * np.uint16(self.ny), part * np.uint8(SUBDIVIDE)
+            else:
+                keys += whole
+                sub += part
+        return keys, sub
 
     def in_bounds(self, bounds) -> np.ndarray:
         """Indices of the points inside ``(xmin, ymin, xmax, ymax)`` (in cell order)."""
@@ -86,8 +98,8 @@ class CellIndex:
 
     def within(self, polygon) -> np.ndarray:
         """Indices of the points inside ``polygon`` (boundary excluded, grouped by cell)."""
-        inner, edge = self._classify(polygon)
-        return np.concatenate([self.order[self._positions(inner)], self._test(polygon, edge)])
+        inner, edge = self._split(polygon)
+        return np.concatenate([self.order[self._positions(inner)], edge])
 
     def points_within(self, polygon) -> np.ndarray:
         """Coordinates of the points inside ``polygon``, ``(m, 3)``."""
@@ -100,8 +112,8 @@ class CellIndex:
     def count_within(self, polygon) -> int:
         """Number of points inside ``polygon``; the cells inside it are counted
         without touching their points."""
-        inner, edge = self._classify(polygon)
-        return int(self.counts[inner].sum()) + int(self._test(polygon, edge).size)
+        inner, edge = self._split(polygon)
+        return int(self.counts[inner].sum()) + len(edge)
 
     def _cells(self, bounds):
         """Keys and grid columns/rows of the non-empty cells meeting ``bounds``."""
@@ -119,23 +131,57 @@ class CellIndex:
         full = self.counts[keys] > 0
         return keys[full], gx.ravel()[full], gy.ravel()[full]
 
-    def _classify(self, polygon):
-        """Keys of the cells inside ``polygon`` and of those its boundary may cross."""
+    def _split(self, polygon):
+        """Keys of the cells inside ``polygon``, and indices of the points inside it
+        in the cells its boundary meets.
+
+        The boundary is traced through the sub-cells of the cells under the
+        polygon's bounds (:func:`boundary_cells`). A cell it meets is an edge
+        cell; any other cell, and in an edge cell any sub-cell it does not
+        meet, lies wholly on one side, which its centre tells. Only the
+        points of the sub-cells the boundary meets are tested one by one.
+        """
         keys, gx, gy = self._cells(polygon.bounds)
         if not len(keys):
             return keys, keys
-        c = self.cell
-        boxes = shapely.box(self.x0 + gx * c - SLACK, self.y0 + gy * c - SLACK,
-                            self.x0 + (gx + 1) * c + SLACK, self.y0 + (gy + 1) * c + SLACK)
+        f, c = SUBDIVIDE, self.cell
+        # cells and sub-cells counted from the corner of the cells under the bounds
+        x0, y0 = self.x0 + gx.min() * c, self.y0 + gy.min() * c
+        gx, gy = gx - gx.min(), gy - gy.min()
+        touched = np.zeros(((gx.max() + 1) * f, (gy.max() + 1) * f), dtype=bool)
+        i, j = boundary_cells(polygon, x0, y0, c / f, SLACK)
+        keep = (i >= 0) & (i < touched.shape[0]) & (j >= 0) & (j < touched.shape[1])
+        touched[i[keep], j[keep]] = True
+        edge = touched.reshape(gx.max() + 1, f, gy.max() + 1, f).any(axis=(1, 3))[gx, gy]
         shapely.prepare(polygon)
-        inner = shapely.contains_properly(polygon, boxes)
-        edge = ~inner & shapely.intersects(polygon, boxes)
-        return keys[inner], keys[edge]
+        inner = shapely.contains_xy(polygon, x0 + (gx[~edge] + 0.5) * c, y0 + (gy[~edge] + 0.5) * c)
+        return keys[~edge][inner], self._test(polygon, keys[edge], gx[edge], gy[edge], touched,
+                                              x0, y0)
 
-    def _test(self, polygon, keys) -> np.ndarray:
-        """Indices of the points of cells ``keys`` that lie inside ``polygon``."""
-        index = self.order[self._positions(keys)]
-        return index[shapely.contains_xy(polygon, self.x[index], self.y[index])]
+    def _test(self, polygon, keys, gx, gy, touched, x0, y0) -> np.ndarray:
+        """Indices of the points of edge cells ``keys`` (at ``gx, gy`` of the grid
+        from ``x0, y0``) inside ``polygon``: one by one in the sub-cells marked in
+        ``touched``, by their sub-cell's centre elsewhere."""
+        f, w = SUBDIVIDE, touched.shape[1]
+        size = self.cell / f
+        step = np.arange(f)
+        si = np.repeat((gx[:, None] * f + step)[:, :, None], f, axis=2).ravel()
+        sj = np.repeat((gy[:, None] * f + step)[:, None, :], f, axis=1).ravel()
+        centre = np.zeros(touched.size, dtype=bool)
+        free = ~touched[si, sj]
+        si, sj = si[free], sj[free]
+        centre[si * w + sj] = shapely.contains_xy(polygon, x0 + (si + 0.5) * size,
+                                                  y0 + (sj + 0.5) * size)
+        pos = self._positions(keys)
+        n = self.counts[keys]
+        sub = self.sub[pos]
+        cell = (np.repeat(gx * f, n) + sub // f) * w + np.repeat(gy * f, n) + sub % f
+        test = touched.ravel()[cell]
+        inside = centre[cell]
+        index = self.order[pos]
+        tested = index[test]
+        inside[test] = shapely.contains_xy(polygon, self.x[tested], self.y[tested])
+        return index[inside]
 
     def _positions(self, keys) -> np.ndarray:
         """Positions (in cell order) of all points of the cells ``keys``."""
@@ -170,3 +216,29 @@ def clip(xyz: np.ndarray, polygons, cell: float = 0.01) -> list[np.ndarray]:
     index = CellIndex(xyz, cell)
     empty = np.empty(0, dtype=np.int64)
     return [empty if p is None else np.sort(index.within(p)) for p in polygons]
+
+
+def boundary_cells(polygon, x0: float, y0: float, size: float, slack: float = 0.0):
+    """Grid cells that the boundary of ``polygon`` may meet (with repeats).
+
+    The grid has square cells of side ``size`` from ``(x0, y0)``; a cell is
+    ``(i, j)`` = ``floor((x - x0) / size), floor((y - y0) / size)``. The rings
+    are cut into pieces no longer than ``size``, and every cell meeting a
+    piece's bounding box grown by ``slack`` is returned: all the cells whose
+    box grown by ``slack`` meets the boundary, and a few more.
+
+    Examples
+    --------
+    >>> i, j = boundary_cells(shapely.box(0.5, 0.5, 2.5, 1.5), 0, 0, 1.0)
+    >>> sorted(set(zip(i.tolist(), j.tolist())))
+    [(0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1)]
+    """
+    rings = shapely.segmentize(shapely.get_rings(shapely.get_parts(polygon)), size)
+    coords, ring = shapely.get_coordinates(rings, return_index=True)
+    same = ring[1:] == ring[:-1]
+    grid = (coords - (x0, y0)) / size
+    lo = np.floor(np.minimum(grid[:-1], grid[1:])[same] - slack / size).astype(np.int64)
+    hi = np.floor(np.maximum(grid[:-1], grid[1:])[same] + slack / size).astype(np.int64)
+    # a piece spans at most two cells a side: its box's four corner cells are all of them
+    return (np.concatenate([lo[:, 0], hi[:, 0], lo[:, 0], hi[:, 0]]),
+            np.concatenate([lo[:, 1], lo[:, 1], hi[:, 1], hi[:, 1]]))
