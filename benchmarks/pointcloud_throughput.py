@@ -12,7 +12,8 @@ Generates (once, cached in --work-dir) a synthetic reef cloud of at least
    priority); the 2D central lines are computed once beforehand and timed on
    their own line;
 
-each three times, keeping the best run of each (the machine may be shared);
+each three times, keeping the best run of each (the machine may be shared),
+and also the ratio of each chain to the decode run just before it;
 3. the Poisson cleaning on a sample of shells, extrapolated to all shells.
 
 It prints the chain / decode ratio (target <= 1.5) and, with --rss, runs the
@@ -186,6 +187,11 @@ def main():
           f"{t['clean+clip+lift']:.2f} s, total {total:.2f} s, {total_cpu:.2f} CPU s")
     print(f"ratio chain / bare decode: {total / decode:.2f} wall, {total_cpu / decode_cpu:.2f} CPU "
           "(target <= 1.5)")
+    # Each chain runs right after a decode: the median of those pairs' ratios follows
+    # the machine's speed from moment to moment.
+    pairs = [c[0] / d[0] for d, c in zip(runs["decode"], runs["chain"], strict=True)]
+    print(f"ratio of each chain to the decode just before it: "
+          f"{', '.join(f'{r:.2f}' for r in pairs)} (median {np.median(pairs):.2f})")
     per_shell = poisson_cost(work, lines, args.tile_size)
     print(f"Poisson cleaning: +{per_shell:.2f} s per shell, about "
           f"{per_shell * len(outlines) / 2:.0f} s for these {len(outlines)} shells on 2 cores "
