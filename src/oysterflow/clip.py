@@ -223,9 +223,10 @@ def boundary_cells(polygon, x0: float, y0: float, size: float, slack: float = 0.
 
     The grid has square cells of side ``size`` from ``(x0, y0)``; a cell is
     ``(i, j)`` = ``floor((x - x0) / size), floor((y - y0) / size)``. The rings
-    are cut into pieces no longer than ``size``, and every cell meeting a
-    piece's bounding box grown by ``slack`` is returned: all the cells whose
-    box grown by ``slack`` meets the boundary, and a few more.
+    are cut into pieces no longer than half a cell, and every cell meeting a
+    piece's bounding box grown by ``slack`` (< a quarter cell) is returned:
+    all the cells whose box grown by ``slack`` meets the boundary, and a few
+    more.
 
     Examples
     --------
@@ -233,12 +234,13 @@ def boundary_cells(polygon, x0: float, y0: float, size: float, slack: float = 0.
     >>> sorted(set(zip(i.tolist(), j.tolist())))
     [(0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1)]
     """
-    rings = shapely.segmentize(shapely.get_rings(shapely.get_parts(polygon)), size)
+    rings = shapely.segmentize(shapely.get_rings(shapely.get_parts(polygon)), size / 2)
     coords, ring = shapely.get_coordinates(rings, return_index=True)
     same = ring[1:] == ring[:-1]
     grid = (coords - (x0, y0)) / size
     lo = np.floor(np.minimum(grid[:-1], grid[1:])[same] - slack / size).astype(np.int64)
     hi = np.floor(np.maximum(grid[:-1], grid[1:])[same] + slack / size).astype(np.int64)
-    # a piece spans at most two cells a side: its box's four corner cells are all of them
+    # a grown piece spans less than a cell a side, so at most two cells: its box's four
+    # corner cells are all the cells it meets
     return (np.concatenate([lo[:, 0], hi[:, 0], lo[:, 0], hi[:, 0]]),
             np.concatenate([lo[:, 1], lo[:, 1], hi[:, 1], hi[:, 1]]))
