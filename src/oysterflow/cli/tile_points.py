@@ -57,12 +57,11 @@ def run(args):
                                   "made of; re-run `oysterflow tiles`")
     if args.workers < 1 or (args.threads is not None and args.threads < 1):
         raise OysterflowError("--workers and --threads must be at least 1")
-    threads = args.threads or tiling.available_cpus()
+    per_worker = max(1, (args.threads or tiling.available_cpus()) // args.workers)
     # lazrs decodes on a pool sized from this variable when it first decodes
-    os.environ.setdefault("RAYON_NUM_THREADS", str(max(1, threads // args.workers)))
+    os.environ.setdefault("RAYON_NUM_THREADS", str(per_worker))
     counts = tiling.write_tile_points(files, transforms, tiles, args.out_dir, args.chunk_size,
-                                      Throttled(), outlines, args.workers,
-                                      max(1, threads // args.workers))
+                                      Throttled(), outlines, args.workers, per_worker)
     empty = [t for t, c in counts.items() if c == 0]
     dt = time.perf_counter() - t0
     progress(f"tile-points: {sum(counts.values()):,} points written to {len(counts)} tiles in "
