@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import os
 import struct
 from pathlib import Path
 
 import laspy
 import numpy as np
 
-REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+# ../shared/realdata beside the repository; OYSTERFLOW_REALDATA names another place
+# (a git worktree elsewhere).
+REALDATA = Path(os.environ.get("OYSTERFLOW_REALDATA",
+                               Path(__file__).resolve().parents[2] / "shared" / "realdata"))
 
 
 def write_las(path, xyz, crs=None, version="1.2", point_format=0, scale=1e-4):

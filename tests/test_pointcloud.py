@@ -119,9 +119,51 @@ def test_crs_rules(tmp_path):
         pointcloud.crs_transform("EPSG:32633", CRS)
     with pytest.raises(OysterflowError, match="geographic"):
         pointcloud.crs_transform("EPSG:4326", CRS)
-    with pytest.raises(OysterflowError, match="declare.*no CRS"):
-        pointcloud.crs_transform(None, CRS)
+    with pytest.raises(OysterflowError, match="outlines declare no CRS"):
+        pointcloud.crs_transform(CRS, None)
     assert pointcloud.crs_transform(None, CRS, "ignore") is None
+
+
+def test_a_cloud_without_crs_takes_the_outlines_crs_and_says_so_once(tmp_path):
+    xyz = plane_points(2000)
+    paths = [write_las(tmp_path / f"{k}.laz", xyz + [k, 0, 0]) for k in range(3)]
+    told = []
+    files, transforms = pointcloud.check_cloud(paths, CRS, "check", report=told.append)
+    assert transforms == [None, None, None] and len(files) == 3
+    assert len(told) == 1 and "declares no CRS" in told[0] and "ETRS89 / UTM zone 33N" in told[0]
+    for mode in ("transform", "ignore"):
+        told.clear()
+        assert pointcloud.check_cloud(paths, CRS, mode, report=told.append)[1] == [None] * 3
+        assert len(told) == (mode == "transform")
+
+
+def test_the_files_of_a_cloud_must_agree_on_their_crs(tmp_path):
+    xyz = plane_points(2000)
+    same = write_las(tmp_path / "a.laz", xyz, CRS)
+    other = write_las(tmp_path / "b.laz", xyz, "EPSG:32633")
+    bare = write_las(tmp_path / "c.laz", xyz)
+    for pair in ([same, other], [same, bare]):
+        for mode in ("check", "transform"):
+            with pytest.raises(OysterflowError, match="disagree on their CRS") as err:
+                pointcloud.check_cloud(pair, CRS, mode)
+            assert str(pair[0]) in str(err.value) and str(pair[1]) in str(err.value)
+        assert pointcloud.check_cloud(pair, CRS, "ignore")[1] == [None, None]
+    # A declared CRS that differs from the outlines' still goes by the mode.
+    with pytest.raises(OysterflowError, match="CRS mismatch"):
+        pointcloud.check_cloud([other], CRS, "check")
+    moved = pointcloud.check_cloud([other], CRS, "transform")[1][0]
+    assert moved is not None
+
+
+def test_header_crs_equals_laspys(tmp_path):
+    import laspy
+
+    for crs in (CRS, "EPSG:2992", None):
+        path = write_las(tmp_path / "h.laz", plane_points(100), crs)
+        with laspy.open(path) as f:
+            want = f.header.parse_crs()
+        got = pointcloud.read_crs(pointcloud.check_file(path))
+        assert got == want
 
 
 def test_feet_are_refused_or_converted_explicitly():

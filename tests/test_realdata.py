@@ -21,7 +21,7 @@ FILES = {
     "laspy-simple1_4.las": (UTM10, "check", "geographic", "ignore"),
     "laspy-simple_with_page.copc.laz": (OREGON, "check", "US survey foot", "transform"),
     "pdal-autzen-utm.las": (UTM10, None, None, "check"),
-    "pdal-noise-dirty.las": (UTM10, "check", "no CRS", "ignore"),
+    "pdal-noise-dirty.las": (UTM10, None, None, "check"),   # no CRS: the outlines'
 }
 
 
