@@ -28,6 +28,7 @@ COMMANDS = {
     "carbonate": ("carbonate", "carbonate production tables from shell lengths"),
     "calibrate": ("calibrate", "fit the length-mass relation from measured specimens"),
     "plots": ("plots", "figures for the report"),
+    "preflight": ("preflight", "check outlines and cloud headers before a run (as snakemake -n)"),
 }
 
 
