@@ -1,5 +1,9 @@
 """Real LAS/LAZ/COPC files written by laspy's and PDAL's tooling: each works or is refused."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import shapely
@@ -73,3 +77,84 @@ def test_outlier_removal_on_a_real_airborne_distribution():
     keep = remove_outliers(np.r_[xyz, flying])
     assert not keep[len(xyz):].any()
     assert keep[: len(xyz)].mean() > 0.9
+
+
+# -- through the workflow: the default config, outlines drawn over the file's points ------
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
+# file -> (outline CRS, what the default config (points_crs: check) gives, and the mode
+# that gives rows where it refuses)
+# The merged table and summary (`oysterflow carbonate` cannot yet make its tables from
+# a reef whose every shell failed).
+SHELLS = "results/shells.parquet"
+WORKFLOW = {
+    "laspy-simple1_4.las": (UTM10, "declares a geographic CRS", "ignore"),
+    "laspy-simple_with_page.copc.laz": (OREGON, "US survey foot", "transform"),
+    "pdal-autzen-utm.las": (UTM10, None, None),
+    "pdal-noise-dirty.las": (UTM10, None, None),
+}
+
+
+def run_workflow(workdir, name, crs, *args):
+    """Outlines of shell size around three nearby points of the file, the file as the cloud;
+    ``snakemake`` with the default config and ``args``."""
+    import laspy
+
+    from oysterflow.outlines import write_vector
+
+    path = REALDATA / name
+    las = laspy.read(path)
+    xy = np.c_[las.x, las.y]
+    # The middle point and its two nearest (a reef-sized area: one routing table).
+    xy = xy[np.argsort(np.hypot(*(xy - xy[len(xy) // 2]).T))[:3]]
+    workdir.mkdir(exist_ok=True)
+    write_vector(workdir / "outlines.gpkg", shapely.buffer(shapely.points(xy), 0.1),
+                 {"shell_id": np.arange(3)}, crs=crs, layer="outlines")
+    (workdir / "reef.yaml").write_text(f"outlines: outlines.gpkg\npoints: {path}\n")
+    cmd = [SNAKEMAKE, "-s", str(ROOT / "Snakefile"), "--directory", str(workdir),
+           "--configfile", str(workdir / "reef.yaml"), *args]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    return proc, proc.stdout + proc.stderr
+
+
+def assert_rows(workdir, out):
+    import pyarrow.parquet as pq
+
+    shells = pq.read_table(workdir / "results" / "shells.parquet").to_pydict()
+    assert sorted(shells["shell_id"]) == [0, 1, 2], out[-3000:]
+    # Sparse airborne points: one point in each outline, reported per shell, never dropped.
+    assert shells["status"] == ["failed:no_points"] * 3
+    assert shells["n_points"] == [1, 1, 1]
+    return shells
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(WORKFLOW))
+def test_every_file_gives_rows_or_a_clear_refusal_with_the_default_config(name, tmp_path):
+    crs, refusal, works = WORKFLOW[name]
+    proc, out = run_workflow(tmp_path / "default", name, crs, "--cores", "2", SHELLS)
+    assert "Traceback" not in out
+    if refusal is None:
+        assert proc.returncode == 0, out[-3000:]
+        assert_rows(tmp_path / "default", out)
+        assert ("declares no CRS" in out) == (name == "pdal-noise-dirty.las")
+        return
+    assert proc.returncode != 0 and refusal in out and name in out
+    assert not (tmp_path / "default" / "results").exists()
+    proc, out = run_workflow(tmp_path / "works", name, crs, "-n",
+                             "--config", f"points_crs={works}")
+    assert proc.returncode == 0 and "tile" in out, out[-3000:]
+
+
+@pytest.mark.slow
+def test_copc_end_to_end_through_the_workflow_with_transform(tmp_path):
+    # COPC: no tiling pass; each tile job reads its bounds from the octree, and the
+    # heights come from US survey feet into metres.
+    name = "laspy-simple_with_page.copc.laz"
+    proc, out = run_workflow(tmp_path, name, OREGON, "--cores", "2", SHELLS,
+                             "--config", "points_crs=transform")
+    assert proc.returncode == 0, out[-3000:]
+    assert "tile_points" not in out and "rule tile:" in out
+    assert_rows(tmp_path, out)
+    assert (tmp_path / "results" / "reef_summary.csv").stat().st_size > 0

@@ -44,15 +44,27 @@ def read_crs(path):
         crs = _from_wkt(info.wkt)
         if crs is not None:
             return crs
-    if not info.geotiff:
+    if info.evlrs:
+        return _laspy_crs(info.path)
+    if info.geotiff is None:
         return None
+    if info.geotiff not in _GEOTIFF:
+        _GEOTIFF[info.geotiff] = _laspy_crs(info.path)
+    return _GEOTIFF[info.geotiff]
+
+
+# GeoTIFF key VLR bytes -> CRS: one laspy parse per distinct set of keys.
+_GEOTIFF: dict = {}
+
+
+def _laspy_crs(path):
     import laspy
 
     try:
-        with laspy.open(info.path) as f:
+        with laspy.open(path) as f:
             return f.header.parse_crs()
     except Exception as exc:  # laspy and pyproj raise many types on bad VLRs
-        raise OysterflowError(f"{info.path}: cannot parse the CRS in the header: {exc}") from None
+        raise OysterflowError(f"{path}: cannot parse the CRS in the header: {exc}") from None
 
 
 @lru_cache(maxsize=64)

@@ -40,8 +40,9 @@ class CloudFile:
     """What the header check learnt about one point-cloud file.
 
     ``mins`` and ``maxs`` are the header's bounds (x, y, z) in the file's own
-    CRS; ``wkt`` is the text of its WKT projection VLR (None without one) and
-    ``geotiff`` whether it has GeoTIFF keys or EVLRs that may hold a CRS.
+    CRS; ``wkt`` is the text of its WKT projection VLR (None without one),
+    ``geotiff`` the bytes of its GeoTIFF key VLRs (None without any) and
+    ``evlrs`` whether it has extended VLRs (which may hold a CRS too).
     """
 
     path: Path
@@ -53,7 +54,8 @@ class CloudFile:
     mins: tuple
     maxs: tuple
     wkt: str | None = None
-    geotiff: bool = False
+    geotiff: bytes | None = None
+    evlrs: bool = False
 
 
 def check_file(path) -> CloudFile:
@@ -118,13 +120,13 @@ def check_file(path) -> CloudFile:
                 f"of {rec_len} bytes ({count * rec_len} bytes), but only "
                 f"{end_of_points - offset} bytes follow the header")
         wkt = _read_vlr(f, vlrs, (PROJECTION, WKT_RECORD))
+        geotiff = b"".join(_read_vlr(f, vlrs, key) for key in sorted(vlrs)
+                           if key[0] == PROJECTION and key[1] != WKT_RECORD)
     raw = struct.unpack_from("<6d", head, BOUNDS)
-    geotiff = bool(n_evlrs) or any(user == PROJECTION and record != WKT_RECORD
-                                   for user, record in vlrs)
     return CloudFile(path, f"{major}.{minor}", fmt_byte & 0x3F, int(count), compressed,
                      COPC_VLR in vlrs, (raw[1], raw[3], raw[5]), (raw[0], raw[2], raw[4]),
                      None if wkt is None else wkt.decode("utf-8", "replace").strip("\0 \n"),
-                     geotiff)
+                     geotiff or None, bool(n_evlrs))
 
 
 def walk_vlrs(f, path, header_size: int, offset: int, n_vlrs: int) -> dict:
