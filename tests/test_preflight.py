@@ -209,3 +209,19 @@ def test_extent_check_follows_the_transform(reef, tmp_path):
         preflight.check(reef / "outlines.gpkg", [moved], points_crs="transform")
     xs = [float(v) for v in str(err.value).split("cover x ")[1].split(",")[0].split(" to ")]
     assert np.ptp(xs) > 0 and abs(xs[0] - laspy.open(moved).header.mins[0]) > 1e5
+
+
+def test_a_passed_check_is_not_repeated_while_the_inputs_stay(reef, tmp_path, monkeypatch):
+    stamp = tmp_path / "stamp.json"
+    cloud = shutil.copy(reef / "cloud.laz", tmp_path / "cloud.laz")
+    first = preflight.check_once(stamp, reef / "outlines.gpkg", [cloud])
+    calls = []
+    monkeypatch.setattr(preflight, "check", lambda *a: calls.append(a) or first)
+    assert preflight.check_once(stamp, reef / "outlines.gpkg", [cloud]) == first
+    assert calls == []
+    assert preflight.check_once(stamp, reef / "outlines.gpkg", [cloud], points_crs="ignore")
+    assert len(calls) == 1
+    Path(cloud).write_bytes(Path(cloud).read_bytes()[:1000])   # the cloud changed
+    monkeypatch.undo()
+    with pytest.raises(OysterflowError, match="truncated"):
+        preflight.check_once(stamp, reef / "outlines.gpkg", [cloud])

@@ -20,7 +20,11 @@ No point is decoded. ``oysterflow preflight`` runs the same checks by hand.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -158,6 +162,41 @@ def _check_overlap(f, box, drawn, outlines_path, slack: float = 1e-3):
 def _extent(box) -> str:
     x0, y0, x1, y1 = box
     return f"x {x0:.2f} to {x1:.2f}, y {y0:.2f} to {y1:.2f}"
+
+
+def check_once(stamp, outlines, points, layer=None, id_field=None,
+               points_crs: str = "check") -> Report:
+    """:func:`check`, skipped while the inputs are those of the last check that passed.
+
+    ``stamp`` (a small JSON file) keeps the size and modification time of
+    every input and the settings of the last check that passed, with its
+    report; a repeated dry run then reads no header again.
+
+    Parameters
+    ----------
+    stamp : str or Path
+        Where the last passed check is kept (the workflow: ``.snakemake/oysterflow/``).
+    outlines, points, layer, id_field, points_crs
+        As for :func:`check`.
+    """
+    from oysterflow.pointcloud import expand_paths
+
+    stamp = Path(stamp)
+    files = [outlines, *expand_paths(points)]
+    key = hashlib.sha256(repr(([(os.path.abspath(f), os.stat(f).st_size, os.stat(f).st_mtime_ns)
+                                for f in files], layer, id_field, points_crs)).encode()).hexdigest()
+    try:
+        kept = json.loads(stamp.read_text())
+        if kept["key"] == key:
+            return Report(**kept["report"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    report = check(outlines, points, layer, id_field, points_crs)
+    stamp.parent.mkdir(parents=True, exist_ok=True)
+    tmp = stamp.with_name(f".{stamp.name}.{os.getpid()}")
+    tmp.write_text(json.dumps({"key": key, "report": asdict(report)}))
+    os.replace(tmp, stamp)
+    return report
 
 
 def summary(report: Report) -> str:

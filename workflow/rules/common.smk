@@ -113,8 +113,10 @@ def _preflight():
     from oysterflow import preflight
 
     try:
-        checked = preflight.check(OUTLINES, POINTS, layer=config["layer"],
-                                 id_field=config["id_field"], points_crs=config["points_crs"])
+        checked = preflight.check_once(
+            ".snakemake/oysterflow/preflight.json", OUTLINES, POINTS, layer=config["layer"],
+            id_field=config["id_field"], points_crs=config["points_crs"],
+        )
     except OysterflowError as exc:
         raise WorkflowError(f"preflight: {exc}") from None
     for note in checked.notes:
