@@ -128,6 +128,10 @@ def test_report_holds_every_figure_and_table(clean_run):
                            "buffers.csv"]:
         assert name in html, name
     assert "Djuricic" in html  # a caption made it in
+    # The landing page: what the workflow does, its inputs, key settings and counts.
+    for text in ["oysterflow measures every outlined fossil oyster shell", "demo/outlines.gpkg",
+                 "points_crs: check", "cleaning: <tt", "<td>n_ok</td>", "<td>n_tiles</td>"]:
+        assert text in html, text
 
 
 @pytest.mark.slow

@@ -126,7 +126,7 @@ def _preflight():
 OUTLINES = config["outlines"]
 USES_DEMO = _is_demo(OUTLINES)
 POINTS = _expand_points(config["points"])
-REFERENCE = _reference(config["reference"])
+REFERENCE = config["reference"] = _reference(config["reference"])  # the report shows it
 # COPC files are read by each tile job by its bounds: no tiling pass.
 COPC = all(p.lower().endswith(".copc.laz") for p in POINTS)
 _preflight()
