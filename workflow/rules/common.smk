@@ -22,7 +22,6 @@ from snakemake.utils import validate
 from oysterflow.errors import OysterflowError
 from oysterflow.preflight import unset_optional
 
-
 SCHEMA = workflow.source_path("../schemas/config.schema.yaml")
 with open(SCHEMA) as schema:
     # `--config reference=null` (or none, or empty) unsets an optional key
@@ -49,8 +48,15 @@ DEMO_FILES = {
 }
 # Figures of `oysterflow plots` (oysterflow.cli.plots.FIGURES); the buffer
 # accuracy figure needs the evaluation against reference lines.
-FIGURES = ["size_frequency", "length_2d_3d", "residual_histogram", "residual_vs_area",
-           "azimuth_rose", "reef_map", "qa_gallery"]
+FIGURES = [
+    "size_frequency",
+    "length_2d_3d",
+    "residual_histogram",
+    "residual_vs_area",
+    "azimuth_rose",
+    "reef_map",
+    "qa_gallery",
+]
 EVALUATION_TABLES = ["table2", "buffers", "per_shell", "unmatched"]
 
 
@@ -90,8 +96,10 @@ def _expand_points(spec):
 def _reference(path):
     """The reference lines; the demo's only with the demo's outlines."""
     if path and _is_demo(path) and not USES_DEMO:
-        _tell(f"no evaluation: the reference lines {path!r} are the demo's and the outlines "
-              "are yours (give yours with --config reference=my_lines.gpkg)")
+        _tell(
+            f"no evaluation: the reference lines {path!r} are the demo's and the outlines "
+            "are yours (give yours with --config reference=my_lines.gpkg)"
+        )
         return None
     if path and not _is_demo(path) and not os.path.exists(path):
         raise WorkflowError(
@@ -114,8 +122,12 @@ def _preflight():
 
     try:
         checked = preflight.check_once(
-            ".snakemake/oysterflow/preflight.json", OUTLINES, POINTS, layer=config["layer"],
-            id_field=config["id_field"], points_crs=config["points_crs"],
+            ".snakemake/oysterflow/preflight.json",
+            OUTLINES,
+            POINTS,
+            layer=config["layer"],
+            id_field=config["id_field"],
+            points_crs=config["points_crs"],
         )
     except OysterflowError as exc:
         raise WorkflowError(f"preflight: {exc}") from None
@@ -144,27 +156,63 @@ def outline_options():
 
 def cleaning_options():
     c = config["cleaning"]
-    return shlex.join(map(str, [
-        "--cleaning", c["method"], "--outlier-k", c["outlier_neighbors"],
-        "--outlier-std", c["outlier_std"], "--poisson-depth", c["poisson_depth"],
-        "--poisson-trim", c["poisson_trim"], "--poisson-max-shift", c["poisson_max_shift"],
-    ]))
+    return shlex.join(
+        map(
+            str,
+            [
+                "--cleaning",
+                c["method"],
+                "--outlier-k",
+                c["outlier_neighbors"],
+                "--outlier-std",
+                c["outlier_std"],
+                "--poisson-depth",
+                c["poisson_depth"],
+                "--poisson-trim",
+                c["poisson_trim"],
+                "--poisson-max-shift",
+                c["poisson_max_shift"],
+            ],
+        )
+    )
 
 
 def centerline_options():
     c = config["centerline"]
-    return shlex.join(map(str, [
-        "--max-points", c["max_points"], "--junction-share", c["junction_share"],
-        "--max-opening-angle", c["max_opening_angle"], "--prune-ratio", c["prune_ratio"],
-    ]))
+    return shlex.join(
+        map(
+            str,
+            [
+                "--max-points",
+                c["max_points"],
+                "--junction-share",
+                c["junction_share"],
+                "--max-opening-angle",
+                c["max_opening_angle"],
+                "--prune-ratio",
+                c["prune_ratio"],
+            ],
+        )
+    )
 
 
 def lift_options():
     c = config["lift"]
-    return shlex.join(map(str, [
-        "--step", c["step"], "--corridor", c["corridor"], "--jump", c["jump"],
-        "--min-points", c["min_points"],
-    ]))
+    return shlex.join(
+        map(
+            str,
+            [
+                "--step",
+                c["step"],
+                "--corridor",
+                c["corridor"],
+                "--jump",
+                c["jump"],
+                "--min-points",
+                c["min_points"],
+            ],
+        )
+    )
 
 
 def crs_options():
@@ -193,8 +241,9 @@ def _compute_index():
     from oysterflow.errors import OysterflowError
 
     try:
-        tiles, _ = tiling.index_of_file(OUTLINES, config["tile_size"], layer=config["layer"],
-                                        id_field=config["id_field"])
+        tiles, _ = tiling.index_of_file(
+            OUTLINES, config["tile_size"], layer=config["layer"], id_field=config["id_field"]
+        )
     except OysterflowError as exc:
         raise WorkflowError(f"config key 'outlines': {exc}") from None
     return {k: tiles[k].tolist() for k in ("tile", "digest", "n_outlines")}
@@ -237,14 +286,22 @@ def _digest(*parts):
 @cache
 def cloud_digest():
     """Size and modification time of every cloud file: a new cloud re-runs every tile."""
-    return _digest([(p, os.stat(p).st_size, os.stat(p).st_mtime_ns)
-                    for p in POINTS if os.path.exists(p)])
+    return _digest(
+        [(p, os.stat(p).st_size, os.stat(p).st_mtime_ns) for p in POINTS if os.path.exists(p)]
+    )
 
 
 def tile_digest(tile):
     """Everything a tile's table depends on: outlines, halo, cloud files, settings."""
-    return _digest(tile_table()[tile], cloud_digest(), outline_options(),
-                   centerline_options(), cleaning_options(), lift_options(), crs_options())
+    return _digest(
+        tile_table()[tile],
+        cloud_digest(),
+        outline_options(),
+        centerline_options(),
+        cleaning_options(),
+        lift_options(),
+        crs_options(),
+    )
 
 
 def tile_points_input(wildcards):
@@ -283,16 +340,14 @@ def carbonate_options():
 
 
 def plot_inputs(wildcards):
-    inputs = {"shells": f"{RESULTS}/shells.parquet", "outlines": OUTLINES,
-              "tiles": TILE_INDEX}
+    inputs = {"shells": f"{RESULTS}/shells.parquet", "outlines": OUTLINES, "tiles": TILE_INDEX}
     if REFERENCE:
         inputs["evaluation"] = f"{EVALUATION_DIR}/buffers.parquet"
     return inputs
 
 
 def final_outputs():
-    out = [f"{RESULTS}/shells.parquet", f"{RESULTS}/reef_summary.csv",
-           f"{RESULTS}/carbonate.csv"]
+    out = [f"{RESULTS}/shells.parquet", f"{RESULTS}/reef_summary.csv", f"{RESULTS}/carbonate.csv"]
     out += expand(f"{PLOTS_DIR}/{{figure}}.png", figure=figure_names())
     if REFERENCE:
         out += expand(f"{EVALUATION_DIR}/{{table}}.csv", table=EVALUATION_TABLES)

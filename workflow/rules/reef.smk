@@ -39,20 +39,31 @@ rule evaluate:
         reference=REFERENCE or [],
         outlines=OUTLINES,
     output:
-        report(f"{EVALUATION_DIR}/table2.csv", caption="../report/table2.rst",
-               category="Evaluation"),
-        report(f"{EVALUATION_DIR}/buffers.csv", caption="../report/buffers.rst",
-               category="Evaluation"),
+        report(
+            f"{EVALUATION_DIR}/table2.csv", caption="../report/table2.rst", category="Evaluation"
+        ),
+        report(
+            f"{EVALUATION_DIR}/buffers.csv", caption="../report/buffers.rst", category="Evaluation"
+        ),
         f"{EVALUATION_DIR}/per_shell.csv",
         f"{EVALUATION_DIR}/unmatched.csv",
         expand(f"{EVALUATION_DIR}/{{table}}.parquet", table=EVALUATION_TABLES),
     params:
         out_dir=lambda wildcards, output: os.path.dirname(output[0]),
         outline_options=outline_options(),
-        convexity=(shlex.join(["--convexity-field", config["metrics"]["convexity_field"]])
-                   if config["metrics"]["convexity_field"] else ""),
-        rings=shlex.join(["--ring-width", str(config["evaluation"]["ring_width"]),
-                          "--rings", str(config["evaluation"]["rings"])]),
+        convexity=(
+            shlex.join(["--convexity-field", config["metrics"]["convexity_field"]])
+            if config["metrics"]["convexity_field"]
+            else ""
+        ),
+        rings=shlex.join(
+            [
+                "--ring-width",
+                str(config["evaluation"]["ring_width"]),
+                "--rings",
+                str(config["evaluation"]["rings"]),
+            ]
+        ),
     log:
         "logs/evaluate.log",
     threads: 1
