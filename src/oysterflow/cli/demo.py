@@ -15,24 +15,40 @@ Every file is written under a temporary name and renamed into place.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
-from oysterflow.pointcloud import progress
+from oysterflow.progress import progress
 
 DEMO_CRS = "EPSG:25833"
 
 
+@dataclass(frozen=True)
+class Demo:
+    """The demo reef's settings; the first three are the config's ``demo`` section."""
+
+    n_shells: int = 200
+    seed: int = 0
+    density: float = 10.0       # points per cm²
+    n_files: int = 1
+    noise: float = 0.0005       # m
+    outliers: float = 0.001
+
+
 def add_arguments(parser):
+    d = Demo()
     parser.add_argument("--out-dir", required=True, help="folder for the demo files")
-    parser.add_argument("--n-shells", type=int, default=200, help="shells (default: %(default)s)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
-    parser.add_argument("--density", type=float, default=20.0,
+    parser.add_argument("--n-shells", type=int, default=d.n_shells,
+                        help="shells (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=d.seed,
+                        help="random seed (default: %(default)s)")
+    parser.add_argument("--density", type=float, default=d.density,
                         help="points per cm² (default: %(default)s; the Stetten reef has ~150)")
-    parser.add_argument("--n-files", type=int, default=1,
+    parser.add_argument("--n-files", type=int, default=d.n_files,
                         help="split the cloud into this many LAZ files (default: %(default)s)")
-    parser.add_argument("--noise", type=float, default=0.0005,
+    parser.add_argument("--noise", type=float, default=d.noise,
                         help="Z noise standard deviation, m (default: %(default)s)")
-    parser.add_argument("--outliers", type=float, default=0.001,
+    parser.add_argument("--outliers", type=float, default=d.outliers,
                         help="share of flying outlier points (default: %(default)s)")
 
 
