@@ -3,14 +3,17 @@
 # is an error naming the key). Paths are relative to the working directory.
 #
 # As shipped, it runs on a synthetic demo reef that the workflow generates
-# itself (rule `demo`), so `snakemake --cores 2` works on a fresh clone.
+# itself (rule `demo`), so `snakemake --cores 2` works on a fresh clone. The demo's
+# files are used only with the demo's outlines: give your own outlines and the
+# demo is neither generated nor compared with. Keys whose value is null can be
+# unset from the command line too: --config reference=null (or none, or empty).
 
 outlines: demo/outlines.gpkg      # shell outlines (GeoPackage, Shapefile, GeoJSON, FlatGeobuf, GeoParquet)
 layer: null                       # layer of the outline file (null: the first)
 id_field: null                    # null: auto-detect shell_id, id or fid
 points: demo/cloud.laz            # LAS/LAZ/COPC: a path, a glob ("scans/*.laz") or a list
-points_crs: check                 # check | transform | ignore (cloud CRS vs outline CRS)
-reference: demo/reference.gpkg    # reference central lines, matched by id; null: no evaluation
+points_crs: check                 # check | transform | ignore (cloud CRS vs outline CRS; none declared: the outlines')
+reference: demo/reference.gpkg    # reference central lines, matched by id; null: no evaluation (the demo's: only with the demo's outlines)
 results: results                  # final tables, figures and per-tile intermediates
 tile_size: 3.0                    # m (see docs/pointcloud.md, "Tile size")
 
