@@ -15,6 +15,8 @@ from pathlib import Path
 import laspy
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from oysterflow import preflight
 from oysterflow.cli import main
@@ -225,3 +227,23 @@ def test_a_passed_check_is_not_repeated_while_the_inputs_stay(reef, tmp_path, mo
     monkeypatch.undo()
     with pytest.raises(OysterflowError, match="truncated"):
         preflight.check_once(stamp, reef / "outlines.gpkg", [cloud])
+
+
+@given(st.lists(st.tuples(st.integers(-50, 50), st.integers(-50, 50), st.integers(0, 20),
+                          st.integers(0, 20)), min_size=1, max_size=30),
+       st.tuples(st.integers(-80, 80), st.integers(-80, 80), st.integers(0, 40),
+                 st.integers(0, 40)))
+@settings(max_examples=200, deadline=None)
+def test_overlap_check_agrees_with_shapely(envelopes, cloud):
+    import shapely
+
+    boxes = np.array([(x, y, x + w, y + h) for x, y, w, h in envelopes], dtype=float)
+    x, y, w, h = cloud
+    box = (x, y, x + w, y + h)
+    info = type("F", (), {"path": "c.laz"})()
+    meets = shapely.intersects(shapely.box(*boxes.T), shapely.box(*box)).any()
+    if meets:
+        preflight._check_overlap(info, box, boxes, "o.gpkg")
+    else:
+        with pytest.raises(OysterflowError, match="c.laz: no outline lies within"):
+            preflight._check_overlap(info, box, boxes, "o.gpkg")
