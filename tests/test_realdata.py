@@ -142,9 +142,10 @@ def test_every_file_gives_rows_or_a_clear_refusal_with_the_default_config(name, 
         return
     assert proc.returncode != 0 and refusal in out and name in out
     assert not (tmp_path / "default" / "results").exists()
-    proc, out = run_workflow(tmp_path / "works", name, crs, "-n",
+    proc, out = run_workflow(tmp_path / "works", name, crs, "--cores", "2", SHELLS,
                              "--config", f"points_crs={works}")
-    assert proc.returncode == 0 and "tile" in out, out[-3000:]
+    assert proc.returncode == 0, out[-3000:]
+    assert_rows(tmp_path / "works", out)
 
 
 @pytest.mark.slow
