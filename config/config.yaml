@@ -44,6 +44,7 @@ metrics:
   overlap_field: overlap          # outline field with the overlap level 0-3 (null: none)
   convexity_field: convexity      # outline field with "up"/"down" (null: none)
   curved_threshold: 0.2           # rel_residual flag threshold (paper, section 3)
+  complete_field: null            # outline field marking complete shells vs fragments (null: all complete)
 
 evaluation:                       # against the reference lines (paper, Fig. 9)
   ring_width: 0.005               # m

@@ -153,3 +153,23 @@ def test_flags_through_the_point_cloud_and_lift():
     assert (curved & free).sum() >= 10
     np.testing.assert_array_equal(m["flag_curved"], curved & free)
     np.testing.assert_array_equal(m["flag_encrusted"] & ~curved, np.zeros(n, dtype=bool))
+
+
+def test_feret_length_of_known_shapes():
+    rect = shapely.box(0, 0, 0.30, 0.40)                    # diagonal 0.5
+    rotated = shapely.affinity.rotate(rect, 33, origin=(0.1, 0.1))
+    circle = shapely.Point(5, 5).buffer(0.1, quad_segs=64)
+    concave = shapely.Polygon([(0, 0), (0.4, 0), (0.4, 0.1), (0.05, 0.1), (0.05, 0.3), (0, 0.3)])
+    got = metrics.feret_length(np.array([rect, rotated, circle, concave, None], dtype=object))
+    np.testing.assert_allclose(got[:4], [0.5, 0.5, 0.2, np.hypot(0.4, 0.3)], rtol=1e-6)
+    assert np.isnan(got[4])
+    s = synth.shell(length=0.3, width=0.1, azimuth=17.0)     # straight: tip to tip
+    assert metrics.feret_length([s.outline])[0] == pytest.approx(0.3, rel=2e-3)
+
+
+def test_complete_mask_reads_the_usual_spellings():
+    values = np.array(["Complete", " fragment", "1", "0", True, False, 1.0, 0, "yes", "NO"],
+                      dtype=object)
+    assert metrics.complete_mask(values).tolist() == [True, False] * 5
+    with pytest.raises(ValueError, match="broken"):
+        metrics.complete_mask(["complete", "broken", None])

@@ -14,6 +14,11 @@ carbonate per shell per year. This module does the same chain:
 3. carbonate per shell per year = mass / age (the mean over the shell's life);
 4. reef tables: total, per m² of reef, per tile, per size class, per age class.
 
+Only complete shells enter the chain: a fragment's length is not the shell's,
+so it gives neither a mass nor an age. Fragments (an outline attribute,
+``metrics.complete_field``) are counted apart in a ``fragments`` row with
+their projected outline area.
+
 Neither paper publishes the coefficients. :data:`EXAMPLE` holds clearly
 labelled example values (see its comment); fit your own with
 :func:`fit_allometry` (``oysterflow calibrate``).
@@ -145,9 +150,13 @@ def class_edges(values, width: float):
     return np.floor(np.round(values / width, 9)) * width
 
 
+FRAGMENT_NOTE = ("fragments: counted apart, outside mass, age and production (a fragment's "
+                 "length is not the shell's); area_m2 = their projected outline area")
+
+
 def reef_tables(length_m, tile=None, coefficients: Coefficients = EXAMPLE, *,
                 reef_area_m2: float | None = None, size_class: float = 0.05,
-                age_class: float = 1.0) -> dict:
+                age_class: float = 1.0, complete=None, outline_area=None) -> dict:
     """Reef-wide carbonate tables, stacked in one long table.
 
     Parameters
@@ -165,6 +174,11 @@ def reef_tables(length_m, tile=None, coefficients: Coefficients = EXAMPLE, *,
         Width of the size classes, m.
     age_class : float
         Width of the age classes, years.
+    complete : array of bool, optional
+        False for fragments: they stay out of every class and are counted in
+        a ``fragments`` row. All objects are complete shells when not given.
+    outline_area : array of float, optional
+        Projected outline area of each object, m², summed for the fragments.
 
     Returns
     -------
@@ -174,6 +188,9 @@ def reef_tables(length_m, tile=None, coefficients: Coefficients = EXAMPLE, *,
         ``n_shells``, ``mean_length_m``, ``mean_age_yr``, ``mass_kg``,
         ``carbonate_kg_per_yr``, ``carbonate_g_per_yr_per_shell``, and on the
         total row ``n_not_measured``, ``area_m2`` and ``carbonate_g_per_yr_per_m2``.
+        With ``complete`` a last row, table ``fragments``, has the number of
+        fragments in ``n_shells``, their outline area in ``area_m2`` and says
+        how they were counted in ``note`` (empty on the other rows).
 
     Examples
     --------
@@ -184,7 +201,9 @@ def reef_tables(length_m, tile=None, coefficients: Coefficients = EXAMPLE, *,
     (2, 1)
     """
     length_m = np.asarray(length_m, dtype=float)
-    shells = per_shell(length_m, coefficients)
+    fragment = (np.zeros(len(length_m), dtype=bool) if complete is None
+                else ~np.asarray(complete, dtype=bool))
+    shells = per_shell(np.where(fragment, np.nan, length_m), coefficients)
     # A shell counts when it has a length and an age (shorter than L_inf).
     measured = np.isfinite(shells["carbonate_g_per_yr"])
     groups = [("total", np.array(["all"] * len(length_m), dtype=object), None)]
@@ -206,10 +225,21 @@ def reef_tables(length_m, tile=None, coefficients: Coefficients = EXAMPLE, *,
     out = {name: np.array([r[name] for r in rows]) for name in rows[0]}
     total = out["table"] == "total"
     area = np.nan if reef_area_m2 is None else float(reef_area_m2)
-    out["n_not_measured"] = np.where(total, int((~measured).sum()), None).astype(object)
+    out["n_not_measured"] = np.where(total, int((~measured & ~fragment).sum()),
+                                     None).astype(object)
     out["area_m2"] = np.where(total, area, np.nan)
     out["carbonate_g_per_yr_per_m2"] = np.where(
         total, out["carbonate_kg_per_yr"] * 1000.0 / area, np.nan)
+    if complete is None:
+        return out
+    fragment_area = (np.nan if outline_area is None
+                     else float(np.nansum(np.asarray(outline_area, dtype=float)[fragment])))
+    row = {name: np.nan for name in out}
+    row.update({"table": "fragments", "class": "all", "n_shells": int(fragment.sum()),
+                "n_not_measured": None, "area_m2": fragment_area})
+    out = {name: np.array([*values.tolist(), row[name]], dtype=values.dtype
+                          if values.dtype == object else None) for name, values in out.items()}
+    out["note"] = np.where(out["table"] == "fragments", FRAGMENT_NOTE, "").astype(object)
     return out
 
 

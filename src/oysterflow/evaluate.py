@@ -107,7 +107,8 @@ def _keys(ids):
 
 
 def evaluate_lines(ids, extracted, reference: dict, convexity=None, partial: bool = False,
-                   ring_width: float = RING_WIDTH, n_rings: int = N_RINGS) -> dict:
+                   ring_width: float = RING_WIDTH, n_rings: int = N_RINGS,
+                   complete=None) -> dict:
     """Match extracted lines with references by id and compute every table.
 
     Parameters
@@ -123,13 +124,17 @@ def evaluate_lines(ids, extracted, reference: dict, convexity=None, partial: boo
     partial : bool
         The extracted lines are part of the reef (one tile): references of
         other shells are expected and not listed as unmatched.
+    complete : array of bool, optional
+        False for fragments: they stay out of the comparison (only complete
+        shells inform the lengths, paper section 3) and are listed as
+        unmatched with reason ``fragment``.
 
     Returns
     -------
     dict of str -> dict of columns
         ``per_shell`` (:func:`compare`), ``table2`` (:func:`length_table`),
         ``buffers`` (:func:`buffer_table`) and ``unmatched``: ``shell_id`` and
-        ``reason`` (``no_reference``, ``no_extracted_line``,
+        ``reason`` (``fragment``, ``no_reference``, ``no_extracted_line``,
         ``reference_without_shell``) of every shell left out.
 
     Examples
@@ -145,11 +150,17 @@ def evaluate_lines(ids, extracted, reference: dict, convexity=None, partial: boo
     index = match(ids, reference["ids"])
     ref_lines = np.full(len(ids), None, dtype=object)
     ref_lines[index >= 0] = reference["lines"][index[index >= 0]]
-    per_shell = compare(ids, extracted, ref_lines, convexity, ring_width, n_rings)
-    no_ref = shapely.is_missing(ref_lines)
-    no_line = shapely.is_missing(extracted) & ~no_ref
-    unmatched_ids = [ids[no_ref], ids[no_line]]
-    reasons = [np.full(no_ref.sum(), "no_reference", dtype=object),
+    fragment = (np.zeros(len(ids), dtype=bool) if complete is None
+                else ~np.asarray(complete, dtype=bool))
+    kept = ~fragment
+    per_shell = compare(ids[kept], extracted[kept], ref_lines[kept],
+                        None if convexity is None else np.asarray(convexity, dtype=object)[kept],
+                        ring_width, n_rings)
+    no_ref = shapely.is_missing(ref_lines) & kept
+    no_line = shapely.is_missing(extracted) & ~shapely.is_missing(ref_lines) & kept
+    unmatched_ids = [ids[fragment], ids[no_ref], ids[no_line]]
+    reasons = [np.full(fragment.sum(), "fragment", dtype=object),
+               np.full(no_ref.sum(), "no_reference", dtype=object),
                np.full(no_line.sum(), "no_extracted_line", dtype=object)]
     if not partial:
         orphan = ~np.isin(np.arange(len(reference["ids"])), index)

@@ -6,6 +6,11 @@ quality estimator and its detector of strongly curved and encrusted shells
 a strongly curved shell when the outline has no overlap (hypothesis 1), and at
 encrustation (Ostrea, barnacles, fragments) when it has overlap levels > 0.
 
+An optional outline attribute marks complete shells; only they inform the
+length statistics, the size and age classes and the Table 2 comparison (the
+paper's 1121 complete shells among 10,284 outlined objects, section 3).
+Fragments keep their rows and their measurements.
+
 All functions work on whole columns at once (numpy arrays, arrays of shapely
 geometries). Lengths are metres, angles degrees. A shell whose line is missing
 (``failed:<reason>``) gets NaN measurements and False flags.
@@ -48,6 +53,77 @@ def elongation(length_2d, max_width):
     max_width = np.asarray(max_width, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(max_width > 0, length_2d / max_width, np.nan)
+
+
+def feret_length(polygons):
+    """Maximum caliper (Feret) length of each outline, m; NaN for missing outlines.
+
+    The largest distance between two vertices of the outline's convex hull:
+    the traditional length of older collections and of tools such as Momocs,
+    reported beside the central-line length.
+
+    Examples
+    --------
+    >>> import shapely
+    >>> feret_length([shapely.box(0, 0, 0.3, 0.4), None])
+    array([0.5, nan])
+    """
+    from scipy.spatial.distance import pdist
+
+    polygons = np.asarray(polygons, dtype=object)
+    out = np.full(len(polygons), np.nan)
+    present = ~shapely.is_missing(polygons) & ~shapely.is_empty(polygons)
+    hulls = shapely.convex_hull(polygons[present])
+    coords, index = shapely.get_coordinates(hulls, return_index=True)
+    starts = np.searchsorted(index, np.arange(len(hulls) + 1))
+    out[present] = [pdist(coords[a:b]).max() if b - a > 1 else 0.0
+                    for a, b in zip(starts[:-1], starts[1:], strict=True)]
+    return out
+
+
+#: Outline field values read as "complete shell" and as "fragment" (case-insensitive).
+COMPLETE_VALUES = ("1", "true", "yes", "y", "t", "complete", "shell")
+FRAGMENT_VALUES = ("0", "false", "no", "n", "f", "fragment")
+
+
+def complete_mask(values, what: str = "complete field"):
+    """Which objects are complete shells, from an outline attribute.
+
+    Parameters
+    ----------
+    values : array
+        Booleans, 0/1, or text: ``complete``/``shell``/``yes``/``true``/``1``
+        for a complete shell, ``fragment``/``no``/``false``/``0`` for a
+        fragment (case-insensitive).
+    what : str
+        Named in the error.
+
+    Returns
+    -------
+    ndarray of bool
+
+    Raises
+    ------
+    ValueError
+        On any other value (an empty field included), naming the values.
+
+    Examples
+    --------
+    >>> complete_mask(["complete", "fragment", 1, 0.0, True]).tolist()
+    [True, False, True, False, True]
+    """
+    text = np.array([str(int(v)) if isinstance(v, (bool, np.bool_)) or (
+        isinstance(v, (int, float, np.number)) and np.isfinite(v) and float(v) == int(v))
+        else str(v) for v in np.asarray(values, dtype=object)], dtype=object)
+    text = np.char.lower(np.char.strip(text.astype(str)))
+    complete = np.isin(text, COMPLETE_VALUES)
+    bad = ~complete & ~np.isin(text, FRAGMENT_VALUES)
+    if bad.any():
+        shown = sorted(set(np.asarray(values, dtype=object)[bad].astype(str).tolist()))
+        raise ValueError(f"{what}: {bad.sum()} value(s) are neither complete "
+                         f"({'/'.join(COMPLETE_VALUES)}) nor fragment "
+                         f"({'/'.join(FRAGMENT_VALUES)}): {shown[:10]}")
+    return complete
 
 
 def _end_coordinates(lines):

@@ -213,7 +213,7 @@ def random_shell_params(rng, n):
     }
 
 
-def reef(n_shells=200, *, seed=0, extent=None):
+def reef(n_shells=200, *, seed=0, extent=None, fragment_share=0.0):
     """Generate a reef of non-overlapping shells.
 
     Parameters
@@ -223,13 +223,17 @@ def reef(n_shells=200, *, seed=0, extent=None):
     extent : (xmin, ymin, xmax, ymax), optional
         Area to fill, m; by default a square holding the shells at about a
         fifth cover, anchored at (500000, 5300000) like a UTM grid.
+    fragment_share : float
+        Share of the objects broken into fragments (:func:`fragment`); with
+        a share > 0 the result has a ``complete`` column. The shells are the
+        same whatever the share.
 
     Returns
     -------
     dict of str -> ndarray
         ``shell_id``, ``outline``, ``true_line``, ``reference_line``,
         ``length``, ``width``, ``azimuth``, ``bend``, ``convexity``,
-        ``overlap``, ``arch``, ``center_x``, ``center_y``.
+        ``overlap``, ``arch``, ``center_x``, ``center_y`` (and ``complete``).
     """
     rng = np.random.default_rng(seed)
     params = random_shell_params(rng, n_shells)
@@ -257,9 +261,52 @@ def reef(n_shells=200, *, seed=0, extent=None):
                          rng.uniform(0.0, 0.05, n_shells)),
     }
     columns["reference_line"] = reference_lines(columns["true_line"], rng)
+    if fragment_share > 0:
+        # a stream of its own, so that the shells stay those of fragment_share=0
+        frng = np.random.default_rng([seed, 3])
+        broken = frng.random(n_shells) < fragment_share
+        columns["complete"] = ~broken
+        for i in np.flatnonzero(broken):
+            columns["outline"][i], columns["true_line"][i] = fragment(
+                columns["outline"][i], columns["true_line"][i], frng.uniform(0.35, 0.65),
+                hinge_side=bool(frng.random() < 0.5))
+        columns["length"] = np.where(broken, shapely.length(columns["true_line"]),
+                                     columns["length"])
     centroid = shapely.centroid(columns["true_line"])
     columns["center_x"], columns["center_y"] = shapely.get_x(centroid), shapely.get_y(centroid)
     return columns
+
+
+def fragment(outline, true_line, at: float, hinge_side: bool = False):
+    """A shell broken across its central line: the piece on one side of the cut.
+
+    The cut is perpendicular to the central line at the fraction ``at`` of its
+    length; the hinge piece is kept with ``hinge_side``, else the distal one.
+    Returns the piece's outline and its part of the central line.
+
+    Examples
+    --------
+    >>> s = shell(length=0.30, azimuth=90.0)
+    >>> piece, line = fragment(s.outline, s.true_line, 0.5)
+    >>> round(line.length, 3), piece.area < s.outline.area
+    (0.15, True)
+    """
+    cut = true_line.line_interpolate_point(at * true_line.length)
+    ahead = true_line.line_interpolate_point(min(at * true_line.length + 1e-3,
+                                                 true_line.length))
+    t = np.array(ahead.coords[0]) - np.array(cut.coords[0])
+    t /= np.linalg.norm(t)
+    t = -t if hinge_side else t
+    n = np.array([-t[1], t[0]])
+    c = np.array(cut.coords[0])
+    big = 2.0 * true_line.length
+    half = shapely.Polygon([c + big * n, c + big * n + big * t, c - big * n + big * t,
+                            c - big * n])
+    piece = max(shapely.get_parts(shapely.intersection(outline, half)), key=lambda g: g.area)
+    line = shapely.line_merge(shapely.intersection(true_line, half))
+    if line.geom_type != "LineString":
+        line = max(shapely.get_parts(line), key=lambda g: g.length)
+    return shapely.Polygon(piece.exterior), line
 
 
 def _place(params, azimuth, extent, rng, tries=200):

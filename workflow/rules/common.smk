@@ -223,6 +223,8 @@ def metric_options():
         opts += ["--overlap-field", c["overlap_field"]]
     if c["convexity_field"]:
         opts += ["--convexity-field", c["convexity_field"]]
+    if c["complete_field"]:
+        opts += ["--complete-field", c["complete_field"]]
     return shlex.join(opts)
 
 

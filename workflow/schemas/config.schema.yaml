@@ -180,6 +180,10 @@ properties:
         exclusiveMinimum: 0
         description: rel_residual above which a shell is flagged curved/encrusted (paper 3, 20%)
         default: 0.2
+      complete_field:
+        type: [string, "null"]
+        description: outline field marking complete shells vs fragments; null = all complete
+        default: null
   evaluation:
     type: object
     additionalProperties: false

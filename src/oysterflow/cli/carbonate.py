@@ -2,7 +2,9 @@
 
 Turns the merged shell lengths into mass, age and carbonate production
 (:mod:`oysterflow.carbonate`) and writes the reef tables (total, per tile,
-per size class, per age class) as one long CSV. Coefficients come from
+per size class, per age class) as one long CSV. When the shells table has a
+``complete`` column (``oysterflow merge --complete-field``), fragments stay out
+of every class and are counted apart, with their outline area. Coefficients come from
 ``--coefficients`` (a YAML file with a ``carbonate:`` section: the workflow
 config or the output of ``oysterflow calibrate``), then from the options
 below; without either the EXAMPLE values are used and labelled so.
@@ -101,6 +103,10 @@ def run(args):
         length = np.where(status == "ok", length, np.nan)
     tile = (columns.column("tile").to_numpy(zero_copy_only=False)
             if "tile" in columns.column_names else None)
+    complete = (columns.column("complete").to_numpy(zero_copy_only=False).astype(bool)
+                if "complete" in columns.column_names else None)
+    outline_area = (columns.column("area").to_numpy(zero_copy_only=False).astype(float)
+                    if "area" in columns.column_names else None)
     area = tables["reef_area_m2"]
     if area is None:
         present = geometry[~shapely.is_missing(geometry)]
@@ -110,12 +116,13 @@ def run(args):
               "--reef-area-m2 for the surveyed area)")
     result = carbonate.reef_tables(length, tile, coefficients, reef_area_m2=area,
                                    size_class=float(tables["size_class"]),
-                                   age_class=float(tables["age_class"]))
+                                   age_class=float(tables["age_class"]),
+                                   complete=complete, outline_area=outline_area)
     result["length_column"] = np.full(len(result["table"]), name, dtype=object)
     result["coefficients"] = np.full(len(result["table"]), label, dtype=object)
     write_csv(args.output, result)
     if args.per_shell:
-        _write_per_shell(args.per_shell, columns, length, coefficients, tile)
+        _write_per_shell(args.per_shell, columns, length, coefficients, tile, complete)
     total = result["table"] == "total"
     print(f"{int(result['n_shells'][total][0])} shells "
           f"({int(result['n_not_measured'][total][0])} without {name} or age): "
@@ -123,12 +130,16 @@ def run(args):
           f"{result['carbonate_kg_per_yr'][total][0]:.2f} kg carbonate/yr, "
           f"{result['carbonate_g_per_yr_per_shell'][total][0]:.0f} g/yr per shell, "
           f"{result['carbonate_g_per_yr_per_m2'][total][0]:.1f} g/yr per m²")
+    fragments = result["table"] == "fragments"
+    if fragments.any():
+        print(f"{int(result['n_shells'][fragments][0])} fragments counted apart "
+              f"({result['area_m2'][fragments][0]:.3f} m² of outline), outside every class")
     print(f"coefficients: {label}")
     print(f"carbonate tables written to {args.output}")
     return 0
 
 
-def _write_per_shell(path, columns, length, coefficients, tile):
+def _write_per_shell(path, columns, length, coefficients, tile, complete):
     from oysterflow.evaluate import to_arrow
     from oysterflow.geoparquet import write_table
 
@@ -136,6 +147,9 @@ def _write_per_shell(path, columns, length, coefficients, tile):
     if tile is not None:
         out["tile"] = tile
     out["length_m"] = length
+    if complete is not None:
+        out["complete"] = complete
+        length = np.where(complete, length, np.nan)  # a fragment has no mass or age
     out.update(carbonate.per_shell(length, coefficients))
     if str(path).endswith(".parquet"):
         write_table(path, to_arrow(out))

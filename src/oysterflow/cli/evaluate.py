@@ -3,7 +3,9 @@
 Compares extracted central lines (a tile's table or the merged
 ``shells.parquet``) with reference central lines matched by id, and writes
 the paper's Table 2, the buffer-wise centring (Fig. 9) and the per-shell
-figures as CSV and Parquet under ``--out-dir``.
+figures as CSV and Parquet under ``--out-dir``. Fragments (``complete`` false
+in LINES, from ``oysterflow merge --complete-field``) stay out of the
+comparison and are listed as unmatched with reason ``fragment``.
 """
 
 from __future__ import annotations
@@ -83,8 +85,11 @@ def run(args):
             f"the reference lines ({args.reference}) are in {reference['crs'].name}, the central "
             f"lines ({args.lines}) in {crs.name}; reproject the references first")
     convexity = _convexity(args, columns, ids, reference, name)
+    complete = (columns.column("complete").to_numpy(zero_copy_only=False).astype(bool)
+                if "complete" in columns.column_names else None)
     tables = evaluate.evaluate_lines(ids, geometry, reference, convexity, partial=args.partial,
-                                     ring_width=args.ring_width, n_rings=args.rings)
+                                     ring_width=args.ring_width, n_rings=args.rings,
+                                     complete=complete)
     out = Path(args.out_dir)
     for table_name, table in tables.items():
         evaluate.write_tables(out / table_name, table)

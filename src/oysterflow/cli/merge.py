@@ -2,9 +2,10 @@
 
 Concatenates the per-tile GeoParquet tables (docs/architecture.md), adds the
 per-shell metrics and flags (:mod:`oysterflow.metrics`) and the outline
-attributes (overlap level, convexity), sorts by ``shell_id``, checks that
-every outline appears exactly once, and writes the reef-wide shells table and
-a summary CSV.
+attributes (overlap level, convexity, complete shell or fragment) and the
+outlines' Feret length, sorts by ``shell_id``, checks that every outline
+appears exactly once, and writes the reef-wide shells table and a summary CSV
+(whose length statistics count complete shells only).
 """
 
 from __future__ import annotations
@@ -29,6 +30,9 @@ def add_arguments(parser):
                         help="outline field with the overlap level (0 = none, 1-3)")
     parser.add_argument("--convexity-field", default=None,
                         help="outline field with the convexity (up/down)")
+    parser.add_argument("--complete-field", default=None,
+                        help="outline field marking complete shells (complete/fragment, 1/0, "
+                        "yes/no); fragments keep their rows but leave the length statistics")
     parser.add_argument("--curved-threshold", type=float, default=metrics.CURVED_THRESHOLD,
                         help="rel_residual above which a shell is flagged "
                         "(default: %(default)s, paper section 3)")
@@ -98,14 +102,16 @@ def _column(table, name, fill=np.nan):
 
 
 def _attributes(args, ids):
-    """Overlap and convexity per shell from the outline file (None when not asked)."""
+    """Overlap, convexity and completeness per shell from the outline file (when
+    asked), and the outlines' Feret length."""
     from oysterflow.evaluate import match
     from oysterflow.outlines import read_outlines
 
-    fields = [f for f in (args.overlap_field, args.convexity_field) if f]
+    fields = [f for f in (args.overlap_field, args.convexity_field, args.complete_field) if f]
     outlines = read_outlines(args.outlines, args.layer, args.id_field, keep_fields=fields)
     index = match(ids, outlines.ids)
-    out = {}
+    out = {"feret_length": np.where(index >= 0, metrics.feret_length(outlines.polygons)[
+        np.maximum(index, 0)], np.nan)}
     if args.overlap_field:
         values = outlines.attributes[args.overlap_field]
         try:
@@ -117,6 +123,13 @@ def _attributes(args, ids):
     if args.convexity_field:
         values = np.asarray(outlines.attributes[args.convexity_field], dtype=object)
         out["convexity"] = np.where(index >= 0, values[np.maximum(index, 0)], None)
+    if args.complete_field:
+        try:
+            complete = metrics.complete_mask(outlines.attributes[args.complete_field],
+                                             f"{args.outlines}: field {args.complete_field!r}")
+        except ValueError as exc:
+            raise OysterflowError(str(exc)) from None
+        out["complete"] = np.where(index >= 0, complete[np.maximum(index, 0)], True)
     return outlines.ids, out
 
 
@@ -141,20 +154,33 @@ def merge(table, geometry, attributes, threshold):
 
 
 def summary(columns) -> dict:
-    """Reef-wide counts and means as (quantity, value, unit) rows."""
+    """Reef-wide counts and means as (quantity, value, unit) rows.
+
+    The length and residual statistics count complete shells only (all
+    objects when there is no ``complete`` column); fragments are counted and
+    their outline area summed apart.
+    """
     status = np.asarray(columns["status"]).astype(str)
     ok = status == "ok"
-    l2 = np.asarray(columns["length_2d"], dtype=float)
-    l3 = np.asarray(columns["length_3d"], dtype=float)
-    rel = np.asarray(columns["rel_residual"], dtype=float)
+    complete = (np.asarray(columns["complete"], dtype=bool) if "complete" in columns
+                else np.ones(len(status), dtype=bool))
+
+    def of_complete(name):
+        values = (np.asarray(columns[name], dtype=float) if name in columns
+                  else np.full(len(status), np.nan))
+        return np.where(complete, values, np.nan)
+
+    l2, l3, rel = of_complete("length_2d"), of_complete("length_3d"), of_complete("rel_residual")
     rows = [("n_outlines", len(status), "shells"), ("n_ok", ok.sum(), "shells"),
-            ("n_failed", (~ok).sum(), "shells")]
+            ("n_failed", (~ok).sum(), "shells"), ("n_complete", complete.sum(), "shells"),
+            ("n_fragments", (~complete).sum(), "shells")]
     names, counts = np.unique(status[~ok], return_counts=True)
     rows += [(f"n_{name}", count, "shells") for name, count in zip(names, counts, strict=True)]
     if "tile" in columns:
         rows.append(("n_tiles", len(np.unique(np.asarray(columns["tile"]).astype(str))),
                      "tiles"))
-    for name, values in (("length_2d", l2), ("length_3d", l3)):
+    for name, values in (("length_2d", l2), ("length_3d", l3),
+                         ("feret_length", of_complete("feret_length"))):
         good = values[np.isfinite(values)]
         rows += [(f"n_{name}", len(good), "shells"),
                  (f"sum_{name}", good.sum(), "m"),
@@ -173,6 +199,7 @@ def summary(columns) -> dict:
     if "area" in columns:
         area = np.asarray(columns["area"], dtype=float)
         rows.append(("sum_area", np.nansum(area), "m2"))
+        rows.append(("sum_area_fragments", np.nansum(area[~complete]), "m2"))
     for axial, label in ((False, "azimuth"), (True, "axis")):
         mean, r, p = metrics.rayleigh(np.asarray(columns["azimuth"], dtype=float), axial)
         rows += [(f"{label}_mean", mean, "deg"), (f"{label}_resultant_length", r, "ratio"),
@@ -188,8 +215,9 @@ def summary(columns) -> dict:
 def run(args):
     from oysterflow.evaluate import write_csv
 
-    if (args.overlap_field or args.convexity_field) and not args.outlines:
-        raise OysterflowError("--overlap-field and --convexity-field need --outlines")
+    if (args.overlap_field or args.convexity_field or args.complete_field) and not args.outlines:
+        raise OysterflowError("--overlap-field, --convexity-field and --complete-field need "
+                              "--outlines")
     table, geometry, crs = read_tiles(args.tables)
     ids = table.column("shell_id").to_numpy(zero_copy_only=False)
     outline_ids, attributes = (_attributes(args, ids) if args.outlines else (None, {}))
@@ -200,7 +228,8 @@ def run(args):
     write_csv(args.summary, rows)
     shown = dict(zip(rows["quantity"], rows["value"], strict=True))
     print(f"{int(shown['n_outlines'])} shells from {len(args.tables)} tables "
-          f"({int(shown['n_ok'])} ok, {int(shown['n_failed'])} failed); "
+          f"({int(shown['n_ok'])} ok, {int(shown['n_failed'])} failed; "
+          f"{int(shown['n_complete'])} complete, {int(shown['n_fragments'])} fragments); "
           f"{int(shown['n_flag_curved'])} flagged curved, "
           f"{int(shown['n_flag_encrusted'])} encrusted, "
           f"{int(shown['n_flag_residual'])} with rel_residual > {args.curved_threshold:g}")
