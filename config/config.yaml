@@ -45,6 +45,7 @@ metrics:
   convexity_field: convexity      # outline field with "up"/"down" (null: none)
   curved_threshold: 0.2           # rel_residual flag threshold (paper, section 3)
   complete_field: null            # outline field marking complete shells vs fragments (null: all complete)
+  bed_ring_width: 0.05            # m, ring of bed points around each outline (orientation to the bed)
 
 evaluation:                       # against the reference lines (paper, Fig. 9)
   ring_width: 0.005               # m

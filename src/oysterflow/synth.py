@@ -213,7 +213,7 @@ def random_shell_params(rng, n):
     }
 
 
-def reef(n_shells=200, *, seed=0, extent=None, fragment_share=0.0):
+def reef(n_shells=200, *, seed=0, extent=None, fragment_share=0.0, azimuth=None):
     """Generate a reef of non-overlapping shells.
 
     Parameters
@@ -227,6 +227,10 @@ def reef(n_shells=200, *, seed=0, extent=None, fragment_share=0.0):
         Share of the objects broken into fragments (:func:`fragment`); with
         a share > 0 the result has a ``complete`` column. The shells are the
         same whatever the share.
+    azimuth : array of float, optional
+        The shells' azimuths, degrees (e.g. from
+        :meth:`oysterflow.synth_cloud.Bed.azimuth_at_yaw`, for shells at a
+        known yaw to the bed); drawn at random by default.
 
     Returns
     -------
@@ -239,7 +243,8 @@ def reef(n_shells=200, *, seed=0, extent=None, fragment_share=0.0):
     params = random_shell_params(rng, n_shells)
     # A storm-aligned population plus a random one gives the rose diagram a shape.
     aligned = rng.random(n_shells) < 0.6
-    azimuth = np.where(aligned, rng.normal(40, 20, n_shells), rng.uniform(0, 360, n_shells)) % 360
+    drawn = np.where(aligned, rng.normal(40, 20, n_shells), rng.uniform(0, 360, n_shells)) % 360
+    azimuth = drawn if azimuth is None else np.asarray(azimuth, dtype=float) % 360
     if extent is None:
         side = max(np.sqrt(np.sum(params["length"] * params["width"]) * 0.8 / 0.2),
                    4 * LENGTH_RANGE[1])

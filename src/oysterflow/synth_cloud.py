@@ -53,6 +53,25 @@ class Bed:
                 + self.amplitude * np.sin(2 * np.pi * dx / self.wavelength_x)
                 * np.cos(2 * np.pi * dy / self.wavelength_y))
 
+    def azimuth_at_yaw(self, yaw):
+        """Plan azimuth (degrees) of a direction lying in the bed's mean plane at
+        ``yaw``: its azimuth once the plane is turned level by the smallest
+        rotation. For generating shells at a known yaw to the bed.
+
+        Examples
+        --------
+        >>> bed = Bed(0.0, 0.0, slope_x=np.tan(np.radians(40)), slope_y=0.0)
+        >>> bed.azimuth_at_yaw([0.0, 45.0, 90.0]).round(2).tolist()
+        [0.0, 37.45, 90.0]
+        """
+        from scipy.spatial.transform import Rotation
+
+        normal = np.array([-self.slope_x, -self.slope_y, 1.0])
+        level = Rotation.align_vectors([[0.0, 0.0, 1.0]], [normal / np.linalg.norm(normal)])[0]
+        yaw = np.radians(np.atleast_1d(np.asarray(yaw, dtype=float)))
+        plan = level.inv().apply(np.c_[np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)])
+        return np.mod(np.degrees(np.arctan2(plan[:, 0], plan[:, 1])), 360.0)
+
 
 def _samples(line, spacing=SAMPLE):
     n = max(int(np.ceil(line.length / spacing)), 1) + 1

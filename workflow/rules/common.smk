@@ -117,6 +117,7 @@ def lift_options():
     return shlex.join(map(str, [
         "--step", c["step"], "--corridor", c["corridor"], "--jump", c["jump"],
         "--min-points", c["min_points"],
+        "--bed-ring-width", config["metrics"]["bed_ring_width"],  # the tile job's bed fit
     ]))
 
 

@@ -184,6 +184,11 @@ properties:
         type: [string, "null"]
         description: outline field marking complete shells vs fragments; null = all complete
         default: null
+      bed_ring_width:
+        type: number
+        exclusiveMinimum: 0
+        description: ring of cloud points around each outline giving the local bed, m
+        default: 0.05
   evaluation:
     type: object
     additionalProperties: false

@@ -146,6 +146,11 @@ def add_arguments(parser):
     add_centerline_arguments(parser)
     add_cleaning_arguments(parser)
     add_lift_arguments(parser)
+    from oysterflow.orientation import RING_WIDTH
+
+    parser.add_argument("--bed-ring-width", type=float, default=RING_WIDTH,
+                        help="ring around each outline whose points give the local bed for "
+                        "the orientation to the bed, m (default: %(default)s)")
     parser.add_argument("-o", "--output", required=True, help="tile GeoParquet table")
 
 
@@ -165,6 +170,10 @@ def run(args):
     lifted = lift_shells(xyz, outlines.polygons[rows], lines2d["geometry"], cleaning, lifting,
                          report=progress)
     columns, geometry = tile_table(args.tile, outlines, rows, lines2d, lifted)
+    # attitude to the local bed (oysterflow.orientation): the bed_* and *_to_bed columns
+    from oysterflow.orientation import bed_columns
+    columns.update(bed_columns(xyz, outlines.polygons[rows], geometry, args.bed_ring_width,
+                               others=outlines.polygons))
     geoparquet.write(args.output, columns, geometry, crs)
     ok = int((columns["status"] == "ok").sum())
     progress(f"tile {args.tile}: {ok} / {len(rows)} shells lifted ({cleaning.mode}) in "

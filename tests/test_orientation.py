@@ -1,0 +1,135 @@
+"""Orientation to the bed: exact geometry, then generated reefs on a tilted bed."""
+
+import laspy
+import numpy as np
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from oysterflow import orientation, synth
+from oysterflow.centerline import centerlines
+from oysterflow.clip import CellIndex
+from oysterflow.lift import lift_shells
+from oysterflow.metrics import plunge
+from oysterflow.synth_cloud import Bed, ReefScene, write_cloud
+
+
+def plane_normal(dip, direction):
+    """Upward normal of a plane dipping ``dip`` degrees towards azimuth ``direction``."""
+    d, a = np.radians(dip), np.radians(direction)
+    return np.array([np.sin(d) * np.sin(a), np.sin(d) * np.cos(a), np.cos(d)])
+
+
+def test_fit_bed_finds_a_known_dip_despite_debris():
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(0, 0.4, (3000, 2))
+    n = plane_normal(17.0, 230.0)
+    z = -(n[0] * xy[:, 0] + n[1] * xy[:, 1]) / n[2] + rng.normal(0, 5e-4, len(xy))
+    z[:150] += rng.uniform(0.02, 0.08, 150)                 # a pebble field and flying points
+    dip, direction = orientation.bed_attitude(orientation.fit_bed(np.c_[xy, z]))
+    assert dip[0] == pytest.approx(17.0, abs=0.2)
+    assert direction[0] == pytest.approx(230.0, abs=1.0)
+    assert np.isnan(orientation.fit_bed(np.zeros((5, 3)))).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(dip=st.floats(0.5, 60), direction=st.floats(0, 360), yaw=st.floats(0, 360),
+       pitch=st.floats(-40, 40))
+def test_chord_to_bed_inverts_a_chord_built_in_the_bed_frame(dip, direction, yaw, pitch):
+    n = plane_normal(dip, direction)
+    d, a, y, p = np.radians([dip, direction, yaw, pitch])
+    down = np.array([np.sin(a) * np.cos(d), np.cos(a) * np.cos(d), -np.sin(d)])  # down the dip
+    strike = np.cross(n, down)                              # level, at azimuth direction - 90
+    # levelled about the strike, down points at azimuth a and strike at a - 90
+    in_bed = np.cos(y - a) * down + np.sin(a - y) * strike
+    chord = 0.3 * (np.cos(p) * in_bed - np.sin(p) * n)
+    got_pitch, got_yaw = orientation.chord_to_bed([chord], [n])
+    assert got_pitch[0] == pytest.approx(pitch, abs=1e-6)
+    assert (got_yaw[0] - yaw + 180) % 360 - 180 == pytest.approx(0, abs=1e-6)
+    # the generator's own construction (scipy's align_vectors) agrees
+    bed = Bed(0, 0, slope_x=-n[0] / n[2], slope_y=-n[1] / n[2])
+    assert (bed.azimuth_at_yaw(yaw)[0] - np.degrees(np.arctan2(*in_bed[:2])) + 180) % 360 \
+        - 180 == pytest.approx(0, abs=1e-6)
+
+
+def test_yaw_differs_from_the_azimuth_on_a_steep_bed():
+    n = plane_normal(40.0, 270.0)                           # rises to the east
+    bed = Bed(0, 0, slope_x=np.tan(np.radians(40)), slope_y=0.0)
+    az = bed.azimuth_at_yaw(45.0)[0]
+    chord = np.array([np.sin(np.radians(az)), np.cos(np.radians(az)), 0.0])
+    chord[2] = np.tan(np.radians(40)) * chord[0]            # on the bed
+    pitch, yaw = orientation.chord_to_bed([chord], [n])
+    assert az == pytest.approx(37.45, abs=0.01)
+    assert yaw[0] == pytest.approx(45.0, abs=1e-6) and pitch[0] == pytest.approx(0, abs=1e-9)
+
+
+def test_roll_of_a_slab_turned_about_its_chord():
+    rng = np.random.default_rng(3)
+    u = rng.uniform(-1, 1, (2000, 2)) * [0.15, 0.05]
+    n = plane_normal(15.0, 90.0)
+    chord_dir = np.array([0.0, 1.0, 0.0])                   # along the strike
+    side = np.cross(n, chord_dir)                           # in the bed, to the chord's left
+    for roll in (-25.0, 0.0, 8.0):
+        r = np.radians(roll)
+        tilted = np.cos(r) * side + np.sin(r) * n           # left side up for roll > 0
+        pts = u[:, :1] * chord_dir + u[:, 1:] * tilted + rng.normal(0, 3e-4, (len(u), 1)) * n
+        got = orientation.shell_roll(pts, 0.3 * chord_dir, n)
+        assert got == pytest.approx(roll, abs=0.3)
+
+
+def test_bed_rings_leave_out_every_outline():
+    a, b = shapely.box(0, 0, 0.3, 0.1), shapely.box(0.32, 0, 0.6, 0.1)
+    rings = orientation.bed_rings(np.array([a, None, b], dtype=object), 0.05)
+    assert rings[1] is None
+    assert not rings[0].intersects(b.buffer(-1e-9)) and not rings[0].intersects(a.buffer(-1e-9))
+    assert rings[0].buffer(1e-9).covers(shapely.box(0, 0.1, 0.3, 0.15))
+
+
+@pytest.fixture(scope="module")
+def tilted_reef(tmp_path_factory):
+    """24 shells at known yaws on a bed dipping 16.4° towards 212°."""
+    tmp = tmp_path_factory.mktemp("bed")
+    rng = np.random.default_rng(8)
+    yaw = rng.uniform(0, 360, 24)
+    probe = synth.reef(24, seed=8)
+    x0, y0 = shapely.total_bounds(probe["outline"])[:2]
+    bed = Bed(x0=x0, y0=y0, slope_x=0.15, slope_y=0.25, amplitude=0.01, wavelength_x=3.0,
+              wavelength_y=4.0)
+    reef = synth.reef(24, seed=8, azimuth=bed.azimuth_at_yaw(yaw))
+    scene = ReefScene(reef, seed=8, bed=bed)
+    write_cloud(scene, [tmp / "cloud.las"], density=20.0, seed=8)
+    las = laspy.read(tmp / "cloud.las")
+    xyz = np.c_[las.x, las.y, las.z]
+    outlines = reef["outline"]
+    lines2d = centerlines(outlines)
+    lifted = lift_shells(xyz, outlines, lines2d["geometry"])
+    index = CellIndex(xyz)
+    got = orientation.bed_columns(xyz, outlines, lifted["geometry"], index=index)
+    return reef, bed, yaw, lifted, got
+
+
+def test_shells_on_a_tilted_bed_lie_in_it(tilted_reef):
+    reef, bed, yaw, lifted, got = tilted_reef
+    dip = np.degrees(np.arctan(np.hypot(bed.slope_x, bed.slope_y)))
+    direction = np.degrees(np.arctan2(-bed.slope_x, -bed.slope_y)) % 360
+    assert 10 <= dip <= 20
+    clean = reef["overlap"] == 0
+    assert clean.sum() >= 15 and (lifted["status"] == "ok").all()
+    assert np.median(np.abs(got["bed_dip"] - dip)) < 0.5
+    assert np.median(np.abs((got["bed_dip_direction"] - direction + 180) % 360 - 180)) < 2
+    assert np.median(np.abs(got["pitch_to_bed"][clean])) < 2.0
+    # the plunge follows the bed: the bed's apparent dip along each shell's azimuth
+    apparent = np.degrees(np.arctan(np.tan(np.radians(dip))
+                                    * np.cos(np.radians(reef["azimuth"] - direction))))
+    p = plunge(lifted["geometry"])
+    assert np.median(np.abs(p - apparent)[clean]) < 2.0
+    assert np.ptp(p[clean]) > 15                            # the plunges do vary
+    assert np.median(np.abs(got["roll_to_bed"][clean])) < 3.0
+
+
+def test_a_shell_at_a_known_yaw_comes_back_within_3_degrees(tilted_reef):
+    reef, bed, yaw, lifted, got = tilted_reef
+    clean = reef["overlap"] == 0
+    error = np.abs((got["yaw_to_bed"] - yaw + 180) % 360 - 180)
+    assert np.median(error[clean]) < 1.5 and error[clean].max() < 3.0
