@@ -67,6 +67,8 @@ def shells_table(n=40, seed=0):
     shells.update(metrics.shell_metrics(l2, shells["length_3d"], reef["width"], lines,
                                         shells["overlap"]))
     shells["geometry"] = lines
+    shells["feret_length"] = metrics.feret_length(reef["outline"])
+    shells["yaw_to_bed"] = (shells["azimuth"] + rng.normal(0, 5, n)) % 360
     for key in ("length_3d", "residual", "rel_residual"):
         shells[key][5] = np.nan
     return shells, reef
@@ -108,7 +110,8 @@ def test_cli_writes_every_png(tmp_path, capsys):
                  "--evaluation", str(tmp_path / "evaluation")]) == 0
     names = {p.stem for p in out.glob("*.png")}
     assert names == {"size_frequency", "length_2d_3d", "residual_histogram", "residual_vs_area",
-                     "azimuth_rose", "reef_map", "qa_gallery", "buffer_accuracy"}
+                     "azimuth_rose", "reef_map", "qa_gallery", "buffer_accuracy", "feret_length",
+                     "yaw_rose"}
     for path in out.glob("*.png"):
         data = path.read_bytes()
         assert data.startswith(PNG) and len(data) > 20_000, path.name
@@ -139,3 +142,31 @@ def test_empty_inputs_draw_a_message_not_a_traceback(empty):
     for fig in (plots.size_frequency(empty), plots.azimuth_rose(empty),
                 plots.residual_histogram(empty)):
         assert fig.axes
+
+
+def test_feret_figure_plots_complete_shells_against_their_caliper_length():
+    shells = {"feret_length": np.array([0.20, 0.30, 0.25, 0.10]),
+              "length_2d": np.array([0.21, 0.36, 0.25, 0.30]),
+              "length_3d": np.array([0.22, 0.39, np.nan, 0.31]),
+              "complete": np.array([True, True, True, False])}
+    fig = plots.feret_length(shells)
+    ax = fig.axes[0]
+    offsets = [c.get_offsets() for c in ax.collections]
+    np.testing.assert_allclose(offsets[0], [[20, 21], [30, 36], [25, 25]])  # 2D, fragment out
+    np.testing.assert_allclose(offsets[1], [[20, 22], [30, 39]])
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "n=3, median ratio 1.050" in labels[1] and "n=2" in labels[2]
+
+
+def test_yaw_rose_counts_both_roses():
+    rng = np.random.default_rng(4)
+    azimuth = rng.normal(60, 15, 200) % 360
+    yaw = (azimuth + rng.normal(8, 3, 200)) % 360
+    yaw[:10] = np.nan
+    fig = plots.yaw_rose(azimuth, yaw, bin_width=30)
+    left, right = fig.axes
+    for ax, angles in ((left, azimuth), (right, yaw[10:])):
+        expected, _ = np.histogram(angles, bins=np.arange(0, 361, 30))
+        np.testing.assert_array_equal(bar_heights(ax), expected)
+        mean, r, _ = metrics.rayleigh(angles)
+        assert f"n = {len(angles)}" in ax.get_title() and f"mean {mean:.0f}°" in ax.get_title()

@@ -504,3 +504,97 @@ def _scale_bar(ax, geom):
     ax.plot([x0 + size - bar, x0 + size], [y0 + size + pad] * 2, color="black", lw=2)
     ax.text(x0 + size - bar / 2, y0 + size + 1.2 * pad, f"{bar * CM:.0f} cm", ha="center",
             va="bottom", fontsize=8)
+
+
+def complete_only(shells, name):
+    """Column ``name`` with NaN for fragments (``complete`` false), for length figures."""
+    values = np.asarray(shells[name], dtype=float)
+    if "complete" not in shells:
+        return values
+    return np.where(np.asarray(shells["complete"], dtype=bool), values, np.nan)
+
+
+@_styled
+def feret_length(shells) -> Figure:
+    """Central-line length (2D and 3D) against the Feret (caliper) length.
+
+    The companion of :func:`length_2d_3d`: the maximum caliper length of the
+    outline is what older collections and tools such as Momocs report; a
+    curved shell's central line is longer than its caliper length, a wide
+    short shell's shorter. Fragments (``complete`` false) are left out.
+
+    Examples
+    --------
+    >>> fig = feret_length({"feret_length": np.array([0.2, 0.3]),
+    ...                     "length_2d": np.array([0.21, 0.33]),
+    ...                     "length_3d": np.array([0.22, np.nan])})
+    >>> fig.axes[0].get_xlabel()
+    'Feret (maximum caliper) length of the outline (cm)'
+    """
+    fig = _figure(7.0, 6.5)
+    ax = fig.add_subplot()
+    feret = complete_only(shells, "feret_length") * CM
+    series = [(name, complete_only(shells, f"length_{name.lower()}") * CM, color)
+              for name, color in (("2D", COLORS["ok"]), ("3D", COLORS["curved"]))
+              if f"length_{name.lower()}" in shells]
+    series = [(name, v, color) for name, v, color in series if _finite(feret, v).any()]
+    if not series:
+        return _empty(fig, ax, "no shell has a Feret and a central-line length")
+    top = max(max(np.nanmax(feret[_finite(feret, v)]), np.nanmax(v[_finite(feret, v)]))
+              for _, v, _ in series) * 1.05
+    ax.plot([0, top], [0, top], "-", color="black", lw=1.2, label="central line = Feret")
+    for name, v, color in series:
+        keep = _finite(feret, v)
+        ratio = np.median(v[keep] / feret[keep])
+        ax.scatter(feret[keep], v[keep], s=14, color=color, alpha=0.6, edgecolor="none",
+                   label=f"{name} central line: n={keep.sum()}, median ratio {ratio:.3f}")
+    ax.set_xlim(0, top)
+    ax.set_ylim(0, top)
+    ax.set_aspect("equal")
+    ax.set_xlabel("Feret (maximum caliper) length of the outline (cm)")
+    ax.set_ylabel("Central line length (cm)")
+    ax.set_title("Central line vs Feret length, complete shells")
+    ax.legend(loc="upper left")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+@_styled
+def yaw_rose(azimuth, yaw_to_bed, bin_width: float = 15.0) -> Figure:
+    """Rose diagrams of the azimuth (to grid north) and of the yaw to the bed, side by side.
+
+    The yaw is the hinge -> distal direction within the local bed plane
+    (:mod:`oysterflow.orientation`); on a tilted bed it is the orientation a
+    current acting along the bed left, the measure of Puttonen et al. (2018).
+    Each panel gives the directional Rayleigh test.
+
+    Examples
+    --------
+    >>> fig = yaw_rose(np.array([10.0, 20.0, 30.0]), np.array([12.0, 22.0, np.nan]))
+    >>> [ax.get_title().split(",")[0] for ax in fig.axes]
+    ['Azimuth (to grid north)', 'Yaw to the bed']
+    """
+    fig = _figure(12.0, 6.8)
+    edges = np.arange(0, 360 + bin_width / 2, bin_width)
+    for k, (title, angles) in enumerate((("Azimuth (to grid north)", azimuth),
+                                         ("Yaw to the bed", yaw_to_bed))):
+        ax = fig.add_subplot(1, 2, k + 1, projection="polar")
+        ax.set_theta_zero_location("N")
+        ax.set_theta_direction(-1)
+        angles = np.asarray(angles, dtype=float)
+        angles = angles[np.isfinite(angles)] % 360
+        if len(angles) == 0:
+            _empty(fig, ax, "no angles")
+            ax.set_title(f"{title}, n = 0")
+            continue
+        counts, _ = np.histogram(angles, bins=edges)
+        ax.bar(np.radians(edges[:-1]), counts, width=np.radians(bin_width), align="edge",
+               color=COLORS["ok"] if k == 0 else COLORS["fit"], edgecolor="white", alpha=0.85)
+        mean, r, p = metrics.rayleigh(angles)
+        ax.annotate("", xy=(np.radians(mean), r * counts.max()), xytext=(0, 0),
+                    arrowprops={"arrowstyle": "-|>", "color": COLORS["curved"], "lw": 2.5})
+        ax.set_title(f"{title}, n = {len(angles)}\nmean {mean:.0f}°, R = {r:.2f}, {_p(p)}",
+                     pad=12)
+    fig.suptitle(f"Hinge to distal directions, {bin_width:g}° classes; radius = number of "
+                 "shells", fontsize=12)
+    return fig

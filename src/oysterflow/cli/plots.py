@@ -16,7 +16,7 @@ from oysterflow import geoparquet, plots
 from oysterflow.errors import OysterflowError
 
 FIGURES = ("size_frequency", "length_2d_3d", "residual_histogram", "residual_vs_area",
-           "azimuth_rose", "reef_map", "qa_gallery")
+           "azimuth_rose", "reef_map", "qa_gallery", "feret_length", "yaw_rose")
 EVALUATION_FIGURES = ("buffer_accuracy",)
 
 
@@ -45,7 +45,8 @@ def read_shells(path):
             raise OysterflowError(f"{path} has no {name!r} column; is it oysterflow merge's "
                                   "shells table?")
     n = len(shells["shell_id"])
-    for name in ("length_3d", "residual", "rel_residual", "azimuth", "area"):
+    for name in ("length_3d", "residual", "rel_residual", "azimuth", "area", "feret_length",
+                 "yaw_to_bed"):
         shells.setdefault(name, np.full(n, np.nan))
     shells["geometry"] = geometry
     return shells
@@ -69,7 +70,8 @@ def run(args):
         tile_ids = (table.column("tile").to_numpy(zero_copy_only=False)
                     if "tile" in table.column_names else None)
     figures = {
-        "size_frequency": lambda: plots.size_frequency(shells["length_2d"], shells["length_3d"],
+        "size_frequency": lambda: plots.size_frequency(plots.complete_only(shells, "length_2d"),
+                                                       plots.complete_only(shells, "length_3d"),
                                                        args.bin_width),
         "length_2d_3d": lambda: plots.length_2d_3d(shells),
         "residual_histogram": lambda: plots.residual_histogram(shells["residual"],
@@ -79,6 +81,8 @@ def run(args):
         "reef_map": lambda: plots.reef_map(outlines, shells["geometry"],
                                            plots.shell_classes(shells), tiles, tile_ids),
         "qa_gallery": lambda: plots.qa_gallery(shells, outlines),
+        "feret_length": lambda: plots.feret_length(shells),
+        "yaw_rose": lambda: plots.yaw_rose(shells["azimuth"], shells["yaw_to_bed"]),
     }
     if args.evaluation:
         path = Path(args.evaluation) / "buffers.parquet"
