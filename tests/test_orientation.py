@@ -78,12 +78,32 @@ def test_roll_of_a_slab_turned_about_its_chord():
         assert got == pytest.approx(roll, abs=0.3)
 
 
-def test_bed_rings_leave_out_every_outline():
+def test_ring_points_lie_outside_every_outline_and_within_the_width():
+    rng = np.random.default_rng(5)
+    xyz = np.c_[rng.uniform(-0.2, 0.8, (40000, 2)), rng.normal(0, 1e-3, 40000)]
     a, b = shapely.box(0, 0, 0.3, 0.1), shapely.box(0.32, 0, 0.6, 0.1)
-    rings = orientation.bed_rings(np.array([a, None, b], dtype=object), 0.05)
-    assert rings[1] is None
-    assert not rings[0].intersects(b.buffer(-1e-9)) and not rings[0].intersects(a.buffer(-1e-9))
-    assert rings[0].buffer(1e-9).covers(shapely.box(0, 0.1, 0.3, 0.15))
+    concave = shapely.Polygon([(0, 0), (0.3, 0), (0.3, 0.1), (0.15, 0.02), (0, 0.1)])
+    a = a.intersection(concave)                             # a V-notched shell
+    ring, own = orientation.ring_and_shell_points(
+        CellIndex(xyz), a, orientation.bed_ring([a], 0.05)[0], near=[b])
+    assert shapely.contains_xy(a, *own[:, :2].T).all()
+    assert len(own) == shapely.contains_xy(a, *xyz[:, :2].T).sum()
+    d = shapely.distance(shapely.points(ring[:, :2]), a.convex_hull)
+    assert (d <= 0.05 + 1e-9).all() and not shapely.contains_xy(a, *ring[:, :2].T).any()
+    assert not shapely.contains_xy(b, *ring[:, :2].T).any()
+    assert shapely.contains_xy(a.convex_hull, *ring[:, :2].T).sum() > 50   # the notch is bed
+    expected = (shapely.contains_xy(a.convex_hull.buffer(0.05, quad_segs=2).difference(
+        a.union(b)), *xyz[:, :2].T)).sum()
+    assert len(ring) == expected
+
+
+def test_thin_keeps_the_same_points_whatever_their_order():
+    rng = np.random.default_rng(6)
+    xyz = np.c_[rng.uniform(0, 0.5, (200000, 2)), rng.normal(180, 0.01, 200000)]  # 80/cm²
+    kept = orientation.thin(xyz, 4.0)
+    assert 0.04 < len(kept) / len(xyz) < 0.06
+    again = orientation.thin(xyz[rng.permutation(len(xyz))], 4.0)
+    assert sorted(map(tuple, kept)) == sorted(map(tuple, again))
 
 
 @pytest.fixture(scope="module")
@@ -104,8 +124,7 @@ def tilted_reef(tmp_path_factory):
     outlines = reef["outline"]
     lines2d = centerlines(outlines)
     lifted = lift_shells(xyz, outlines, lines2d["geometry"])
-    index = CellIndex(xyz)
-    got = orientation.bed_columns(xyz, outlines, lifted["geometry"], index=index)
+    got = orientation.bed_columns(xyz, outlines, lifted["geometry"])
     return reef, bed, yaw, lifted, got
 
 

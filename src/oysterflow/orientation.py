@@ -42,6 +42,7 @@ RING_WIDTH = 0.05  # m, width of the ring of bed points around each outline
 MIN_POINTS = 20  # fewer ring (or shell) points give NaN
 TRIM = 3.0  # bed points beyond this many robust sigmas of the plane are dropped
 MIN_SIGMA = 2e-4  # m, floor of the robust sigma (a perfect plane has none)
+BED_DENSITY = 3.0  # points per cm² the bed fit and the roll use (a 30 x 12 cm shell: ~900)
 COLUMNS = ("bed_dip", "bed_dip_direction", "pitch_to_bed", "yaw_to_bed", "roll_to_bed")
 
 
@@ -202,32 +203,85 @@ def shell_roll(xyz, chord, normal) -> float:
     return float(np.degrees(np.arctan2(a @ np.cross(n_perp, m_perp), n_perp @ m_perp)))
 
 
-def bed_rings(outlines, width: float = RING_WIDTH, others=None):
-    """The ring of bed around each outline: within ``width`` of it, outside it and
-    outside every outline of ``others`` (the outlines nearby; default:
-    ``outlines``). None where the outline is missing.
+def bed_ring(outlines, width: float = RING_WIDTH):
+    """The outer edge of each bed ring: the outline's convex hull grown by ``width``
+    (concavities of the outline are bed too; a hull has few vertices to buffer).
 
     Examples
     --------
-    >>> a, b = shapely.box(0, 0, 0.3, 0.1), shapely.box(0.32, 0, 0.6, 0.1)
-    >>> round(float(bed_rings([a, b], 0.05)[0].area), 4)    # b covers part of a's ring
-    0.0447
+    >>> round(float(bed_ring([shapely.box(0, 0, 0.3, 0.1)], 0.05)[0].area), 4)
+    0.0771
     """
-    outlines = np.asarray(outlines, dtype=object)
-    others = outlines if others is None else np.asarray(others, dtype=object)
-    others = others[~shapely.is_missing(others)]
-    tree = shapely.STRtree(others)
-    rings = np.full(len(outlines), None, dtype=object)
-    present = ~shapely.is_missing(outlines)
-    grown = shapely.buffer(outlines[present], width, quad_segs=4)
-    for i, ring in zip(np.flatnonzero(present), grown, strict=True):
-        near = np.r_[others[tree.query(ring)], [outlines[i]]]
-        rings[i] = shapely.difference(ring, shapely.union_all(near))
-    return rings
+    return shapely.buffer(shapely.convex_hull(np.asarray(outlines, dtype=object)), width,
+                          quad_segs=2)
 
 
-def bed_columns(xyz, outlines, lines, ring_width: float = RING_WIDTH, others=None,
-                index: CellIndex | None = None) -> dict:
+def ring_and_shell_points(index: CellIndex, outline, grown, near=()):
+    """The bed ring's points and the shell's own points of one outline, ``(m, 3)`` each.
+
+    The ring holds the points inside ``grown`` (:func:`bed_ring`), outside the
+    outline and outside every outline of ``near`` (the outlines nearby); the
+    shell's points are those inside the outline. Both come from one query of
+    the points under the ring's bounds, tested with :func:`shapely.contains_xy`.
+
+    Examples
+    --------
+    >>> g = np.mgrid[-0.1:0.7:0.01, -0.1:0.2:0.01].reshape(2, -1).T + 0.005
+    >>> index = CellIndex(np.c_[g, np.zeros(len(g))])
+    >>> a, b = shapely.box(0, 0, 0.3, 0.1), shapely.box(0.32, 0, 0.6, 0.1)
+    >>> ring, shell = ring_and_shell_points(index, a, bed_ring([a], 0.05)[0], near=[b])
+    >>> len(ring), len(shell)      # 1 cm grid: a 471 cm² ring less b's 29 cm², 300 cm²
+    (442, 300)
+    """
+    ids = index.in_bounds(grown.bounds)
+    x, y = index.x[ids], index.y[ids]
+    inside = shapely.contains_xy(outline, x, y)
+    ring = shapely.contains_xy(grown, x, y) & ~inside
+    for other in near:
+        at = np.flatnonzero(ring)
+        ring[at[shapely.contains_xy(other, x[at], y[at])]] = False
+    return tuple(np.c_[index.x[k], index.y[k], index.z[k]] for k in (ids[ring], ids[inside]))
+
+
+_MIX = np.array([0x9E3779B97F4A7C15, 0xBF58476D1CE4E5B9, 0x94D049BB133111EB], dtype=np.uint64)
+
+
+def thin(xyz, density: float = BED_DENSITY, cell: float = 0.05) -> np.ndarray:
+    """An order-free sample of a cloud at about ``density`` points per cm².
+
+    The cloud's density is the median count of its occupied ``cell``-sized
+    squares; points are kept by a hash of their coordinates (0.1 mm), so the
+    sample depends on the points only, not on the order a file holds them
+    in (the hash mixes the bits of the three coordinates). A cloud already
+    that sparse is returned whole.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> pts = np.c_[rng.uniform(0, 1, (400000, 2)), np.zeros(400000)]   # 40 points/cm²
+    >>> 0.08 < len(thin(pts, 4.0)) / len(pts) < 0.12
+    True
+    """
+    xyz = np.asarray(xyz, dtype=float)
+    if not len(xyz):
+        return xyz
+    bits = xyz.view(np.uint64)
+    key = bits[:, 0] * _MIX[0]
+    key ^= bits[:, 1] * _MIX[1]
+    key ^= bits[:, 2] * _MIX[2]
+    # the density is estimated on a sixteenth of the points, picked by the same hash
+    sample = xyz[key < np.uint64(2**60), :2]
+    if len(sample) < 100:
+        return xyz
+    grid = np.floor((sample - sample.min(axis=0)) / cell).astype(np.int64)
+    counts = np.bincount(grid[:, 0] * (grid[:, 1].max() + 1) + grid[:, 1])
+    step = int(16 * np.median(counts[counts > 0]) / (cell * 100) ** 2 // density)
+    if step <= 1:
+        return xyz
+    return xyz[key < np.uint64(2**64 // step)]
+
+
+def bed_columns(xyz, outlines, lines, ring_width: float = RING_WIDTH, others=None) -> dict:
     """Every shell's bed and attitude to it (the columns of :data:`COLUMNS`).
 
     Parameters
@@ -241,8 +295,6 @@ def bed_columns(xyz, outlines, lines, ring_width: float = RING_WIDTH, others=Non
         Width of the ring of bed points around each outline, m.
     others : sequence of shapely.Polygon, optional
         All outlines near the tile, kept out of the rings (default: ``outlines``).
-    index : CellIndex, optional
-        An index of ``xyz`` already built.
 
     Returns
     -------
@@ -258,13 +310,23 @@ def bed_columns(xyz, outlines, lines, ring_width: float = RING_WIDTH, others=Non
     todo = ~shapely.is_missing(outlines) & ~shapely.is_missing(lines)
     if not todo.any():
         return out
-    index = CellIndex(xyz) if index is None else index
-    rings = bed_rings(outlines[todo], ring_width, others)
-    normals = np.array([fit_bed(index.points_within(ring)) for ring in rings])
+    index = CellIndex(thin(xyz), cell=0.05)
+    shells = outlines[todo]
+    others = shells if others is None else np.asarray(others, dtype=object)
+    others = others[~shapely.is_missing(others)]
+    shapely.prepare(others)
+    grown = bed_ring(shells, ring_width)
+    pairs = shapely.STRtree(others).query(grown)
+    near = np.split(others[pairs[1]], np.searchsorted(pairs[0], np.arange(1, len(shells))))
     start, end = _end_coordinates(lines[todo])
     chords = end - start
+    normals, rolls = np.full((len(shells), 3), np.nan), np.full(len(shells), np.nan)
+    for i, outline in enumerate(shells):
+        ring, own = ring_and_shell_points(index, outline, grown[i],
+                                          [g for g in near[i] if g is not outline])
+        normals[i] = fit_bed(ring)
+        rolls[i] = shell_roll(own, chords[i], normals[i])
     out["bed_dip"][todo], out["bed_dip_direction"][todo] = bed_attitude(normals)
     out["pitch_to_bed"][todo], out["yaw_to_bed"][todo] = chord_to_bed(chords, normals)
-    out["roll_to_bed"][todo] = [shell_roll(index.points_within(o), c, nrm) for o, c, nrm
-                                in zip(outlines[todo], chords, normals, strict=True)]
+    out["roll_to_bed"][todo] = rolls
     return out
