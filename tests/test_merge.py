@@ -129,3 +129,21 @@ def test_unknown_ids_and_crs_mismatch(reef_tiles, capsys):
     geoparquet.write(other, columns, geometry, CRS)
     assert run_merge(tmp, [*paths, str(other)], "--outlines", str(tmp / "outlines.gpkg")) == 2
     assert "not in the outline file" in capsys.readouterr().err
+
+
+def test_merge_adds_length_intervals_and_qa_score(reef_tiles):
+    tmp, paths, reef, arch, l3 = reef_tiles
+    assert run_merge(tmp, paths, "--outlines", str(tmp / "outlines.gpkg"),
+                     "--uncertainty-draws", "3") == 0
+    t = geoparquet.read(tmp / "shells.parquet")[0].to_pydict()
+    l2, ok = np.array(t["length_2d"]), np.isfinite(l3)
+    for dim, length in (("2d", l2), ("3d", np.array(t["length_3d"], dtype=float))):
+        lo, hi = (np.array(t[f"length_{dim}_{s}"], dtype=float) for s in ("lo", "hi"))
+        assert (lo[ok] < length[ok]).all() and (length[ok] < hi[ok]).all()
+        assert np.isnan(lo[~ok]).all() and np.isnan(hi[~ok]).all()  # failed: no interval
+    qa = np.array(t["qa_score"], dtype=float)
+    assert (qa[ok] > 0).all() and (qa[ok] < 0.2).all()
+    # strongly arched shells (the relief term) are less certain than flat ones
+    assert np.median(qa[ok & (arch > 0.2)]) > np.median(qa[ok & (arch < 0.1)])
+    assert run_merge(tmp, paths, "--outlines", str(tmp / "outlines.gpkg"),
+                     "--uncertainty-draws", "1") == 2

@@ -170,3 +170,14 @@ def test_yaw_rose_counts_both_roses():
         np.testing.assert_array_equal(bar_heights(ax), expected)
         mean, r, _ = metrics.rayleigh(angles)
         assert f"n = {len(angles)}" in ax.get_title() and f"mean {mean:.0f}°" in ax.get_title()
+
+
+def test_the_gallery_ranks_unflagged_shells_by_qa_score():
+    s = {"status": np.array(["ok"] * 4), "rel_residual": np.array([0.01, 0.09, 0.02, 0.3]),
+         "flag_residual": np.array([False, False, False, True]),
+         "qa_score": np.array([0.05, 0.01, 0.02, 0.01])}
+    order, reasons = plots.suspicious(s, 4)
+    assert order.tolist() == [3, 0, 2, 1]           # flagged first, then by qa_score
+    assert reasons[1] == "length ±5.0%"
+    del s["qa_score"]
+    assert plots.suspicious(s, 4)[0].tolist() == [3, 1, 2, 0]

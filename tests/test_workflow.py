@@ -123,7 +123,7 @@ def test_report_holds_every_figure_and_table(clean_run):
     snakemake(clean_run, "--report", "report.html")
     html = (clean_run / "report.html").read_text()
     figures = sorted(p.name for p in (clean_run / "results" / "plots").glob("*.png"))
-    assert len(figures) == 8
+    assert len(figures) == 10
     for name in figures + ["shells.parquet", "reef_summary.csv", "carbonate.csv", "table2.csv",
                            "buffers.csv"]:
         assert name in html, name

@@ -398,7 +398,9 @@ def suspicious(shells, n: int = GALLERY_SIZE):
 
     Flagged shells (rel_residual over the threshold) come first, then shells
     whose hinge or distal end fell back to a line fit, then failed shells,
-    then the largest relative residuals; ties go by |rel_residual|, then id.
+    then the least certain lengths (``qa_score``, :mod:`oysterflow.uncertainty`;
+    the largest relative residuals when there is none); ties go by the same
+    score, then id.
 
     Examples
     --------
@@ -419,7 +421,9 @@ def suspicious(shells, n: int = GALLERY_SIZE):
         if end in shells:
             fit |= np.asarray(shells[end]).astype(str) == "fit"
     rank = np.select([flagged, fit & (status == "ok"), status != "ok"], [3, 2, 1], 0)
-    order = np.lexsort((np.arange(len(status)), -np.nan_to_num(rel, nan=-1.0), -rank))[:n]
+    qa = np.asarray(shells["qa_score"], dtype=float) if "qa_score" in shells else None
+    score = rel if qa is None else qa
+    order = np.lexsort((np.arange(len(status)), -np.nan_to_num(score, nan=-1.0), -rank))[:n]
     reasons = []
     for i in order:
         if rank[i] == 3:
@@ -430,6 +434,8 @@ def suspicious(shells, n: int = GALLERY_SIZE):
             reasons.append(f"{'+'.join(ends)} end by fit")
         elif rank[i] == 1:
             reasons.append(str(status[i]))
+        elif qa is not None and np.isfinite(qa[i]):
+            reasons.append(f"length ±{qa[i]:.1%}")
         else:
             reasons.append(f"rel. residual {rel[i]:.0%}" if np.isfinite(rel[i]) else "")
     return order, reasons

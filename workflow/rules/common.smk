@@ -41,7 +41,7 @@ DEMO_FILES = {
 # Figures of `oysterflow plots` (oysterflow.cli.plots.FIGURES); the buffer
 # accuracy figure needs the evaluation against reference lines.
 FIGURES = ["size_frequency", "length_2d_3d", "residual_histogram", "residual_vs_area",
-           "azimuth_rose", "reef_map", "qa_gallery"]
+           "azimuth_rose", "reef_map", "qa_gallery", "feret_length", "yaw_rose"]
 EVALUATION_TABLES = ["table2", "buffers", "per_shell", "unmatched"]
 
 
@@ -226,6 +226,8 @@ def metric_options():
         opts += ["--convexity-field", c["convexity_field"]]
     if c["complete_field"]:
         opts += ["--complete-field", c["complete_field"]]
+    opts += ["--digitising-error", str(c["digitising_error"]),
+             "--uncertainty-draws", str(c["uncertainty_draws"])]
     return shlex.join(opts)
 
 

@@ -19,6 +19,7 @@ rule merge:
     params:
         outline_options=outline_options(),
         metric_options=metric_options(),
+        centerline_options=centerline_options(),  # the intervals redraw the 2D lines
     log:
         "logs/merge.log",
     threads: 1
@@ -30,7 +31,7 @@ rule merge:
     shell:
         "oysterflow merge {input.tables} -o {output.shells} --summary {output.summary}"
         " --outlines {input.outlines} {params.outline_options} {params.metric_options}"
-        " > {log} 2>&1"
+        " {params.centerline_options} > {log} 2>&1"
 
 
 rule evaluate:

@@ -189,6 +189,17 @@ properties:
         exclusiveMinimum: 0
         description: ring of cloud points around each outline giving the local bed, m
         default: 0.05
+      digitising_error:
+        type: number
+        minimum: 0
+        description: std of the outlines' digitising error for the length intervals, m
+        default: 0.0005
+      uncertainty_draws:
+        type: integer
+        minimum: 0
+        not: {const: 1}
+        description: redrawn outlines per shell for the length intervals (0 = none, else >= 2)
+        default: 4
   evaluation:
     type: object
     additionalProperties: false

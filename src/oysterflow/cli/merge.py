@@ -36,6 +36,22 @@ def add_arguments(parser):
     parser.add_argument("--curved-threshold", type=float, default=metrics.CURVED_THRESHOLD,
                         help="rel_residual above which a shell is flagged "
                         "(default: %(default)s, paper section 3)")
+    add_uncertainty_arguments(parser)
+
+
+def add_uncertainty_arguments(parser):
+    """The per-shell intervals (oysterflow.uncertainty), with the central line's
+    settings of the tile jobs, since the outlines are redrawn and their lines recomputed."""
+    from oysterflow import uncertainty
+    from oysterflow.cli.centerlines import add_centerline_arguments
+
+    parser.add_argument("--uncertainty-draws", type=int, default=uncertainty.DRAWS,
+                        help="redrawn outlines per shell for the length intervals, with "
+                        "--outlines (default: %(default)s; 0: no intervals)")
+    parser.add_argument("--digitising-error", type=float, default=uncertainty.DIGITISING_ERROR,
+                        help="std of the outlines' digitising error, m (default: %(default)s, "
+                        "one pixel of the paper's orthophoto)")
+    add_centerline_arguments(parser)
 
 
 def read_tiles(paths):
@@ -110,8 +126,8 @@ def _attributes(args, ids):
     fields = [f for f in (args.overlap_field, args.convexity_field, args.complete_field) if f]
     outlines = read_outlines(args.outlines, args.layer, args.id_field, keep_fields=fields)
     index = match(ids, outlines.ids)
-    out = {"feret_length": np.where(index >= 0, metrics.feret_length(outlines.polygons)[
-        np.maximum(index, 0)], np.nan)}
+    polygons = np.where(index >= 0, outlines.polygons[np.maximum(index, 0)], None)
+    out = {"feret_length": metrics.feret_length(polygons)}
     if args.overlap_field:
         values = outlines.attributes[args.overlap_field]
         try:
@@ -130,7 +146,21 @@ def _attributes(args, ids):
         except ValueError as exc:
             raise OysterflowError(str(exc)) from None
         out["complete"] = np.where(index >= 0, complete[np.maximum(index, 0)], True)
-    return outlines.ids, out
+    return outlines.ids, out, polygons
+
+
+def _intervals(args, columns, polygons):
+    """The length intervals and qa_score of every row (NaN where a length is)."""
+    from oysterflow import uncertainty
+    from oysterflow.cli.centerlines import centerline_params
+
+    ok = np.asarray(columns["status"]).astype(str) == "ok"
+    spread = np.full(len(ok), np.nan)
+    spread[ok] = uncertainty.length_spread(polygons[ok], centerline_params(args),
+                                           args.uncertainty_draws,
+                                           args.digitising_error)["spread"]
+    l2 = np.where(ok, np.asarray(columns["length_2d"], dtype=float), np.nan)
+    return uncertainty.intervals(l2, np.asarray(columns["length_3d"], dtype=float), spread)
 
 
 def merge(table, geometry, attributes, threshold):
@@ -218,11 +248,19 @@ def run(args):
     if (args.overlap_field or args.convexity_field or args.complete_field) and not args.outlines:
         raise OysterflowError("--overlap-field, --convexity-field and --complete-field need "
                               "--outlines")
+    if args.uncertainty_draws == 1 or args.uncertainty_draws < 0 or not (
+            args.digitising_error >= 0):
+        raise OysterflowError("--uncertainty-draws must be 0 (no intervals) or at least 2, "
+                              "--digitising-error >= 0")
     table, geometry, crs = read_tiles(args.tables)
     ids = table.column("shell_id").to_numpy(zero_copy_only=False)
-    outline_ids, attributes = (_attributes(args, ids) if args.outlines else (None, {}))
+    outline_ids, attributes, polygons = (_attributes(args, ids) if args.outlines
+                                         else (None, {}, None))
     check_complete(ids, outline_ids)
+    polygons = None if polygons is None else polygons[sort_order(ids)]
     columns, geometry = merge(table, geometry, attributes, args.curved_threshold)
+    if polygons is not None and args.uncertainty_draws >= 2:
+        columns.update(_intervals(args, columns, polygons))
     geoparquet.write(args.output, columns, geometry, crs)
     rows = summary(columns)
     write_csv(args.summary, rows)

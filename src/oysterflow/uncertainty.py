@@ -1,0 +1,160 @@
+"""Per-shell 95 % intervals of the 2D and 3D central-line lengths, and a QA score.
+
+The paper gives one length per shell. How far to trust it depends on the
+shell: an outline whose end rules nearly tie (a broad hinge, a corner of the
+distal margin) can give a central line a few centimetres longer or shorter
+for a digitising error of one orthophoto pixel (0.5 mm in the paper). Here
+each outline is perturbed ``draws`` times, as a hand could have drawn it
+(each vertex moved by a smooth wobble of ``digitising_error`` m, the ring
+started at another vertex, so that the resampling to ``max_points`` takes
+another phase), and the 2D central line recomputed with the public
+:func:`oysterflow.centerline.centerlines`. The spread of those lengths, and
+(the end rules changing between draws among them) is each shell's own share
+of the uncertainty. What redrawing cannot see is added in quadrature, with
+constants calibrated on generated reefs with a known truth:
+
+* 2D: ``sd_2d² = (K_SPREAD · spread)² + (REL_2D · length_2d)²``, the second
+  term the method's error against the true line;
+* 3D: ``sd_3d² = (sd_2d · length_3d / length_2d)² + (REL_3D · length_3d)²
+  + (RESIDUAL_3D · (length_3d - length_2d))²``: the 2D error carried along,
+  the lift's error on a flat shell (the scan noise, the nodes without a
+  point of their own, the tips), and a share of the relief, since the
+  lift errs more on strongly curved and arched shells.
+
+The interval is ``length ± 1.96 sd``. The constants were fitted on one
+generated reef (300 shells at 20 points/cm², 0.5 mm scan noise, seed 42)
+for 95 % coverage at the narrowest median width;
+``benchmarks/uncertainty_calibration.py`` prints the coverage on reefs of
+other seeds. They hold for such clouds: a noisier or sparser scan needs
+them fitted again. ``qa_score`` is the 3D
+interval's relative half-width (the 2D one where there is no 3D length): the
+shells most worth a look by hand come first when sorted by it.
+
+Lengths are metres.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+from scipy.ndimage import gaussian_filter1d
+
+DIGITISING_ERROR = 0.0005  # m: one pixel of the paper's orthophoto
+DRAWS = 4  # perturbed outlines per shell
+Z95 = 1.959964
+# Fitted on a generated reef (seed 42, see the module docstring).
+K_SPREAD = 1.0
+REL_2D = 0.002
+REL_3D = 0.0075
+RESIDUAL_3D = 0.16
+WOBBLE = 0.004  # m, correlation length of a hand's wobble along the outline
+
+
+def perturb(polygons, digitising_error: float = DIGITISING_ERROR, seed: int = 0):
+    """One redrawing of each outline: a smooth wobble of std ``digitising_error``
+    normal to the ring, and the ring started at a random vertex.
+
+    Redrawings that come out invalid (a wobble across a narrow neck) keep the
+    outline as it was but for the new start.
+
+    Examples
+    --------
+    >>> box = shapely.box(0, 0, 0.3, 0.1).segmentize(0.01)
+    >>> moved = perturb([box], 0.0005)[0]
+    >>> moved.is_valid, abs(moved.area - box.area) < 0.0003
+    (True, True)
+    """
+    polygons = np.asarray(polygons, dtype=object)
+    rng = np.random.default_rng(seed)
+    out = np.full(len(polygons), None, dtype=object)
+    for i, polygon in enumerate(polygons):
+        if polygon is None:
+            continue
+        ring = np.asarray(polygon.exterior.coords)[:-1]
+        n = len(ring)
+        start = int(rng.integers(n))
+        ring = np.roll(ring, -start, axis=0)
+        tangent = np.roll(ring, -1, axis=0) - np.roll(ring, 1, axis=0)
+        normal = np.c_[-tangent[:, 1], tangent[:, 0]]
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+        spacing = polygon.exterior.length / n
+        noise = gaussian_filter1d(rng.normal(size=n), sigma=max(WOBBLE / spacing, 0.5),
+                                  mode="wrap")
+        noise *= digitising_error / max(noise.std(), 1e-12)
+        moved = shapely.Polygon(ring + noise[:, None] * normal)
+        out[i] = moved if moved.is_valid else shapely.Polygon(ring)
+    return out
+
+
+def length_spread(polygons, params=None, draws: int = DRAWS,
+                  digitising_error: float = DIGITISING_ERROR, seed: int = 0) -> dict:
+    """How the 2D length moves when each outline is redrawn ``draws`` times.
+
+    Parameters
+    ----------
+    polygons : sequence of shapely.Polygon or None
+    params : oysterflow.centerline.Params, optional
+        The central line's settings, as for the extracted lines.
+    draws : int
+    digitising_error : float
+        Std of a hand's error across the outline, m.
+    seed : int
+
+    Returns
+    -------
+    dict of str -> ndarray
+        ``spread``: std of the redrawn lengths around their mean (m, NaN with
+        fewer than two redrawn lines); ``rule_change``: share of the draws
+        whose hinge or distal rule differs from the first draw's.
+    """
+    from oysterflow.centerline import centerlines
+
+    polygons = np.asarray(polygons, dtype=object)
+    n = len(polygons)
+    if n == 0 or draws < 2:
+        return {"spread": np.full(n, np.nan), "rule_change": np.zeros(n)}
+    redrawn = np.concatenate([perturb(polygons, digitising_error, [seed, k])
+                              for k in range(draws)])
+    lines = centerlines(redrawn, params)
+    length = lines["length_2d"].reshape(draws, n)
+    rules = (lines["hinge_rule"].astype(str) + "/" + lines["distal_rule"].astype(str)
+             ).reshape(draws, n)
+    good = np.isfinite(length).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        spread = np.where(good >= 2, np.nanstd(length, axis=0, ddof=1), np.nan)
+    change = (rules[1:] != rules[0]).mean(axis=0)
+    return {"spread": spread, "rule_change": change}
+
+
+def intervals(length_2d, length_3d, spread) -> dict:
+    """95 % intervals of the lengths and the QA score (see the module docstring).
+
+    Parameters
+    ----------
+    length_2d, length_3d : array of float, m
+    spread : array of float
+        :func:`length_spread`'s ``spread``, m (NaN counts as 0).
+
+    Returns
+    -------
+    dict of str -> ndarray
+        ``length_2d_lo``, ``length_2d_hi``, ``length_3d_lo``, ``length_3d_hi``
+        (m) and ``qa_score`` (relative half-width, larger = less certain).
+
+    Examples
+    --------
+    >>> out = intervals([0.30], [0.31], [0.0])
+    >>> round(float(out["length_2d_hi"][0] - 0.30), 4) == round(Z95 * REL_2D * 0.30, 4)
+    True
+    """
+    l2 = np.asarray(length_2d, dtype=float)
+    l3 = np.asarray(length_3d, dtype=float)
+    s = np.nan_to_num(np.asarray(spread, dtype=float), nan=0.0)
+    sd2 = np.hypot(K_SPREAD * s, REL_2D * l2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sd3 = np.sqrt((sd2 * l3 / l2) ** 2 + (REL_3D * l3) ** 2
+                      + (RESIDUAL_3D * (l3 - l2)) ** 2)
+        half2, half3 = Z95 * sd2, Z95 * sd3
+        qa = np.where(np.isfinite(l3), half3 / l3, half2 / l2)
+    return {"length_2d_lo": l2 - half2, "length_2d_hi": l2 + half2,
+            "length_3d_lo": l3 - half3, "length_3d_hi": l3 + half3, "qa_score": qa}
