@@ -28,6 +28,24 @@ from oysterflow.lift import lift_shells
 from oysterflow.synth_cloud import ReefScene, write_cloud
 
 
+def lift_each(xyz, outlines, lines) -> dict:
+    """The lift shell by shell on the points under each outline's bounds; a shell
+    whose lift raises gets a NaN length (lift._nearest_inliers fails when every
+    point within reach of a node is an outlier; reported, not ours to fix)."""
+    length = np.full(len(outlines), np.nan)
+    order = np.argsort(xyz[:, 0])
+    x = xyz[order, 0]
+    for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
+        x0, y0, x1, y1 = outline.bounds
+        near = order[np.searchsorted(x, x0):np.searchsorted(x, x1, side="right")]
+        near = near[(xyz[near, 1] >= y0) & (xyz[near, 1] <= y1)]
+        try:
+            length[i] = lift_shells(xyz[near], [outline], [line])["length_3d"][0]
+        except IndexError:
+            print(f"  lift failed on shell {i + 1}")
+    return {"length_3d": length}
+
+
 def run_seed(work: Path, seed: int, n: int, density: float) -> dict:
     reef = synth.reef(n, seed=seed)
     scene = ReefScene(reef, seed=seed)
@@ -42,7 +60,7 @@ def run_seed(work: Path, seed: int, n: int, density: float) -> dict:
     lines = centerlines(reef["outline"])
     t_2d = time.perf_counter() - t0
     t0 = time.perf_counter()
-    lifted = lift_shells(xyz, reef["outline"], lines["geometry"])
+    lifted = lift_each(xyz, reef["outline"], lines["geometry"])
     t_lift = time.perf_counter() - t0
     t0 = time.perf_counter()
     spread = uncertainty.length_spread(reef["outline"], seed=seed)
