@@ -144,3 +144,11 @@ def test_example_values_passed_explicitly_stay_labelled(shells, tmp_path):
     assert pyarrow.csv.read_csv(out).column("coefficients")[0].as_py().startswith("EXAMPLE")
     assert main(["carbonate", str(path), "-o", str(out), "--k", "0.11"]) == 0
     assert not pyarrow.csv.read_csv(out).column("coefficients")[0].as_py().startswith("EXAMPLE")
+
+
+def test_a_reef_of_fragments_only_gives_an_empty_total_and_the_fragments_row():
+    t = carbonate.reef_tables([0.2, 0.3], complete=[False, False], outline_area=[0.01, 0.02],
+                              reef_area_m2=5.0)
+    assert t["table"].tolist() == ["total", "fragments"]
+    assert t["n_shells"].tolist() == [0, 2] and t["n_not_measured"][0] == 0
+    assert t["mass_kg"][0] == 0 and t["area_m2"][1] == pytest.approx(0.03)

@@ -218,7 +218,10 @@ def reef_tables(length_m, tile=None, coefficients: Coefficients = EXAMPLE, *,
         keys = keys[measured]
         order = np.argsort(keys, kind="stable")
         uniq, start = np.unique(keys[order], return_index=True)
-        for key, members in zip(uniq, np.split(order, start[1:]), strict=True):
+        members = np.split(order, start[1:]) if len(order) else []
+        if table == "total" and not len(order):  # nothing measured: the total row says so
+            uniq, members = np.array(["all"], dtype=object), [order]
+        for key, members in zip(uniq, members, strict=True):
             rows.append(_row(table, key, classes, {k: v[measured][members]
                                                    for k, v in shells.items()},
                              length_m[measured][members]))
@@ -256,11 +259,12 @@ def _row(table, key, classes, shells, length):
         "class_min": lo,
         "class_max": hi,
         "n_shells": len(length),
-        "mean_length_m": float(length.mean()),
-        "mean_age_yr": float(shells["age_yr"].mean()),
+        "mean_length_m": float(length.mean()) if len(length) else np.nan,
+        "mean_age_yr": float(shells["age_yr"].mean()) if len(length) else np.nan,
         "mass_kg": float(shells["mass_g"].sum() / 1000.0),
         "carbonate_kg_per_yr": float(shells["carbonate_g_per_yr"].sum() / 1000.0),
-        "carbonate_g_per_yr_per_shell": float(shells["carbonate_g_per_yr"].mean()),
+        "carbonate_g_per_yr_per_shell": (float(shells["carbonate_g_per_yr"].mean())
+                                         if len(length) else np.nan),
     }
 
 
