@@ -218,10 +218,10 @@ def reef_tables(length_m, tile=None, coefficients: Coefficients = EXAMPLE, *,
         keys = keys[measured]
         order = np.argsort(keys, kind="stable")
         uniq, start = np.unique(keys[order], return_index=True)
-        members = np.split(order, start[1:]) if len(order) else []
+        groups_of = np.split(order, start[1:]) if len(order) else []
         if table == "total" and not len(order):  # nothing measured: the total row says so
-            uniq, members = np.array(["all"], dtype=object), [order]
-        for key, members in zip(uniq, members, strict=True):
+            uniq, groups_of = np.array(["all"], dtype=object), [order]
+        for key, members in zip(uniq, groups_of, strict=True):
             rows.append(_row(table, key, classes, {k: v[measured][members]
                                                    for k, v in shells.items()},
                              length_m[measured][members]))
