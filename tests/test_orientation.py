@@ -4,6 +4,7 @@ import laspy
 import numpy as np
 import pytest
 import shapely
+from _points_helpers import REALDATA
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -152,3 +153,24 @@ def test_a_shell_at_a_known_yaw_comes_back_within_3_degrees(tilted_reef):
     clean = reef["overlap"] == 0
     error = np.abs((got["yaw_to_bed"] - yaw + 180) % 360 - 180)
     assert np.median(error[clean]) < 1.5 and error[clean].max() < 3.0
+
+
+@pytest.mark.skipif(not (REALDATA / "pdal-noise-dirty.las").exists(),
+                    reason="real point-cloud files absent")
+def test_the_bed_fit_on_a_real_scan_ignores_its_noise_points():
+    def points(name):
+        las = laspy.read(REALDATA / name)
+        return np.c_[las.x, las.y, las.z]
+
+    clean, dirty = points("laspy-simple_with_page.copc.laz"), points("pdal-noise-dirty.las")
+    n_clean, n_dirty = orientation.fit_bed(clean), orientation.fit_bed(dirty)
+    angle = np.degrees(np.arccos(np.clip(n_clean @ n_dirty, -1, 1)))
+    plain = np.linalg.lstsq(np.c_[np.ones(len(dirty)), dirty[:, :2] - dirty[:, :2].mean(0)],
+                            dirty[:, 2], rcond=None)[0]
+    n_plain = np.array([-plain[1], -plain[2], 1.0]) / np.linalg.norm([plain[1], plain[2], 1])
+    plain_angle = np.degrees(np.arccos(np.clip(n_clean @ n_plain, -1, 1)))
+    assert angle < 1e-3 < 0.01 < plain_angle          # untrimmed least squares is pulled off
+    strike = np.cross(n_dirty, [0.0, 0.0, 1.0])          # a chord along the fitted plane
+    pitch, yaw = orientation.chord_to_bed([strike], [n_dirty])
+    assert abs(pitch[0]) < 1e-6
+    assert yaw[0] == pytest.approx(np.degrees(np.arctan2(strike[0], strike[1])) % 360, abs=1e-6)
