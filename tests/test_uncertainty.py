@@ -23,6 +23,9 @@ def test_a_redrawn_outline_moves_by_the_digitising_error_and_starts_elsewhere():
     assert len(starts) > 10                                  # the resampling phase changes
     assert np.sqrt(np.mean(np.concatenate(moves) ** 2)) == pytest.approx(0.0005, rel=0.2)
     assert uncertainty.perturb([None])[0] is None
+    other = synth.shell(length=0.2, azimuth=100.0, center=(1.0, 0.0)).outline
+    alone = uncertainty.perturb([s.outline], seed=3)[0]
+    assert uncertainty.perturb([other, s.outline], seed=3)[1].equals_exact(alone, 0)
 
 
 def test_the_spread_grows_with_the_digitising_error():

@@ -35,6 +35,8 @@ Lengths are metres.
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 import shapely
 from scipy.ndimage import gaussian_filter1d
@@ -54,6 +56,8 @@ def perturb(polygons, digitising_error: float = DIGITISING_ERROR, seed: int = 0)
     """One redrawing of each outline: a smooth wobble of std ``digitising_error``
     normal to the ring, and the ring started at a random vertex.
 
+    Each outline's draw is seeded by ``seed`` and the outline's own
+    coordinates, so it does not depend on the other outlines or their order.
     Redrawings that come out invalid (a wobble across a narrow neck) keep the
     outline as it was but for the new start.
 
@@ -65,11 +69,11 @@ def perturb(polygons, digitising_error: float = DIGITISING_ERROR, seed: int = 0)
     (True, True)
     """
     polygons = np.asarray(polygons, dtype=object)
-    rng = np.random.default_rng(seed)
     out = np.full(len(polygons), None, dtype=object)
     for i, polygon in enumerate(polygons):
         if polygon is None:
             continue
+        rng = np.random.default_rng([*np.atleast_1d(seed), zlib.crc32(polygon.wkb)])
         ring = np.asarray(polygon.exterior.coords)[:-1]
         n = len(ring)
         start = int(rng.integers(n))
