@@ -8,7 +8,14 @@ in turn (the machine may be shared): the tile job's work without the bed
 best time of each, and the share the bed adds to the tile job (target
 <= 30 %), also as the median of the per-round ratios.
 
-Run: ``.venv/bin/python benchmarks/bed_orientation.py [--n-shells 60]``
+With ``--accuracy`` it first prints the accuracy on a generated reef of 24
+shells at known yaws on a bed dipping 16.3° (20 points/cm²), as
+``tests/test_orientation.py`` checks it: |pitch_to_bed|, the plunges, the
+yaw error and |roll_to_bed| of the shells without encrusters, with all the
+points and with only those within 1.2 cm of an outline (what
+``tile-points --outlines`` keeps).
+
+Run: ``.venv/bin/python benchmarks/bed_orientation.py [--n-shells 60] [--accuracy]``
 """
 
 from __future__ import annotations
@@ -52,13 +59,54 @@ def tile_job(path, polygons):
     return time.perf_counter() - t0, xyz, lifted["geometry"]
 
 
+def accuracy(work: Path, seed: int = 8, n: int = 24):
+    import laspy
+    import shapely
+
+    from oysterflow import synth
+    from oysterflow.metrics import plunge
+    from oysterflow.synth_cloud import Bed, ReefScene, write_cloud
+
+    yaw = np.random.default_rng(seed).uniform(0, 360, n)
+    x0, y0 = shapely.total_bounds(synth.reef(n, seed=seed)["outline"])[:2]
+    bed = Bed(x0=x0, y0=y0, slope_x=0.15, slope_y=0.25, amplitude=0.01, wavelength_x=3.0,
+              wavelength_y=4.0)
+    reef = synth.reef(n, seed=seed, azimuth=bed.azimuth_at_yaw(yaw))
+    path = work / f"tilted_{seed}.las"
+    if not path.exists():
+        work.mkdir(parents=True, exist_ok=True)
+        write_cloud(ReefScene(reef, seed=seed, bed=bed), [path], density=20.0, seed=seed)
+    las = laspy.read(path)
+    xyz = np.c_[las.x, las.y, las.z]
+    lines = lift_shells(xyz, reef["outline"], centerlines(reef["outline"])["geometry"])["geometry"]
+    clean = reef["overlap"] == 0
+    dip = np.degrees(np.arctan(np.hypot(bed.slope_x, bed.slope_y)))
+    p = plunge(lines)[clean]
+    print(f"bed dipping {dip:.2f}°, {clean.sum()} shells without encrusters; plunge "
+          f"{p.min():.1f}° to {p.max():.1f}°")
+    near = shapely.union_all(shapely.buffer(reef["outline"], 0.012))
+    for label, points in (("all points", xyz),
+                          ("points within 1.2 cm", xyz[shapely.contains_xy(near, *xyz[:, :2].T)])):
+        got = orientation.bed_columns(points, reef["outline"], lines)
+        pitch = np.abs(got["pitch_to_bed"][clean])
+        error = np.abs((got["yaw_to_bed"] - yaw + 180) % 360 - 180)[clean]
+        print(f"  {label}: bed dip median {np.median(got['bed_dip']):.2f}°, |pitch_to_bed| "
+              f"median {np.median(pitch):.2f}° (max {pitch.max():.2f}°), yaw error median "
+              f"{np.median(error):.2f}° (max {error.max():.2f}°), |roll_to_bed| median "
+              f"{np.median(np.abs(got['roll_to_bed'][clean])):.2f}°")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work-dir", default="/tmp/oysterflow-bench-bed")
     parser.add_argument("--n-shells", type=int, default=60)
     parser.add_argument("--density", type=float, default=150.0)
     parser.add_argument("--tile-size", type=float, default=tiling.DEFAULT_TILE_SIZE)
+    parser.add_argument("--accuracy", action="store_true",
+                        help="first print the accuracy on a generated tilted bed")
     args = parser.parse_args()
+    if args.accuracy:
+        accuracy(Path(args.work_dir))
     outlines, jobs = prepare(Path(args.work_dir), args.n_shells, args.density, args.tile_size)
     base, bed, ratios, n_points = [], [], [], 0
     for _ in range(3):
