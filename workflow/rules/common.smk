@@ -56,6 +56,8 @@ FIGURES = [
     "azimuth_rose",
     "reef_map",
     "qa_gallery",
+    "feret_length",
+    "yaw_rose",
 ]
 EVALUATION_TABLES = ["table2", "buffers", "per_shell", "unmatched"]
 
@@ -201,6 +203,8 @@ def lift_options():
                 c["jump"],
                 "--min-points",
                 c["min_points"],
+                "--bed-ring-width",  # the tile job's bed fit
+                config["metrics"]["bed_ring_width"],
             ],
         )
     )
@@ -318,6 +322,14 @@ def metric_options():
         opts += ["--overlap-field", c["overlap_field"]]
     if c["convexity_field"]:
         opts += ["--convexity-field", c["convexity_field"]]
+    if c["complete_field"]:
+        opts += ["--complete-field", c["complete_field"]]
+    opts += [
+        "--digitising-error",
+        str(c["digitising_error"]),
+        "--uncertainty-draws",
+        str(c["uncertainty_draws"]),
+    ]
     return shlex.join(opts)
 
 

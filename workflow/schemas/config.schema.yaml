@@ -180,6 +180,26 @@ properties:
         exclusiveMinimum: 0
         description: rel_residual above which a shell is flagged curved/encrusted (paper 3, 20%)
         default: 0.2
+      complete_field:
+        type: [string, "null"]
+        description: outline field marking complete shells vs fragments; null = all complete
+        default: null
+      bed_ring_width:
+        type: number
+        exclusiveMinimum: 0
+        description: ring of cloud points around each outline giving the local bed, m
+        default: 0.05
+      digitising_error:
+        type: number
+        minimum: 0
+        description: std of the outlines' digitising error for the length intervals, m
+        default: 0.0005
+      uncertainty_draws:
+        type: integer
+        minimum: 0
+        not: {const: 1}
+        description: redrawn outlines per shell for the length intervals (0 = none, else >= 2)
+        default: 4
   evaluation:
     type: object
     additionalProperties: false
