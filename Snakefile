@@ -18,6 +18,7 @@ configfile: "config/config.yaml"
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/data.smk"
+include: "workflow/rules/store.smk"
 include: "workflow/rules/tiles.smk"
 include: "workflow/rules/reef.smk"
 

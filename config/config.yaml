@@ -14,6 +14,11 @@ reference: demo/reference.gpkg    # reference central lines, matched by id; null
 results: results                  # final tables, figures and per-tile intermediates
 tile_size: 3.0                    # m (see docs/pointcloud.md, "Tile size")
 
+store:                            # the point store, partitioned once (docs/pointcloud.md)
+  cell_size: 0.5                  # m, side of its plan cells
+  part_points: 20000000           # most points per partition job (larger files are split)
+  threads: null                   # threads of one partition job (null: cores / parts)
+
 demo:                             # the generated reef, used when outlines point into demo.dir
   dir: demo
   n_shells: 200

@@ -28,8 +28,9 @@ SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
 # Tables every run must reproduce exactly.
 TABLES = ["shells.parquet", "reef_summary.csv", "carbonate.csv", "evaluation/table2.csv",
           "evaluation/buffers.csv", "evaluation/per_shell.parquet"]
-EXPECTED_RULES = {"demo", "tiles", "tile_points", "tile", "merge", "evaluate", "carbonate",
+EXPECTED_RULES = {"demo", "tiles", "partition", "tile", "merge", "evaluate", "carbonate",
                   "plots", "all"}
+N_FIGURES = 8  # one plots job each
 
 _RUNS: dict[str, Path] = {}
 
@@ -95,7 +96,7 @@ def clean_run(tmp_path_factory):
 def test_demo_dry_run_lists_the_workflow_rules(tmp_path, clean_run):
     fresh = snakemake(tmp_path, "-n")
     # The tile jobs are known once the demo outlines exist (a checkpoint).
-    assert set(job_counts(fresh.stdout)) == EXPECTED_RULES - {"tile", "tile_points"}
+    assert set(job_counts(fresh.stdout)) == EXPECTED_RULES - {"tile", "partition"}
     assert not (tmp_path / "demo").exists() and not (tmp_path / "results").exists()
 
     n_tiles = pq.read_metadata(clean_run / "results" / "tiles.parquet").num_rows
@@ -103,8 +104,8 @@ def test_demo_dry_run_lists_the_workflow_rules(tmp_path, clean_run):
     copy = tmp_path / "done"
     shutil.copytree(clean_run, copy, symlinks=True)
     forced = job_counts(snakemake(copy, "-n", "--forcerun", "tile").stdout)
-    assert forced == {"tile": n_tiles, "merge": 1, "evaluate": 1, "carbonate": 1, "plots": 1,
-                      "all": 1}
+    assert forced == {"tile": n_tiles, "merge": 1, "evaluate": 1, "carbonate": 1,
+                      "plots": N_FIGURES, "all": 1}
 
 
 @pytest.mark.slow
@@ -113,9 +114,11 @@ def test_complete_run_has_every_output_and_nothing_left_to_do(clean_run):
     for name in TABLES + ["plots/reef_map.png", "plots/buffer_accuracy.png"]:
         assert (results / name).stat().st_size > 0, name
     assert "Nothing to be done" in snakemake(clean_run, "-n").stdout
-    for log in ["demo", "tiles", "tile_points", "merge", "evaluate", "carbonate", "plots"]:
+    for log in ["demo", "tiles", "merge", "evaluate", "carbonate"]:
         assert (clean_run / "logs" / f"{log}.log").exists(), log
     assert list((clean_run / "logs" / "tile").glob("*/*.log"))
+    assert list((clean_run / "logs" / "partition").glob("*.log"))
+    assert len(list((clean_run / "logs" / "plots").glob("*.log"))) == N_FIGURES
 
 
 @pytest.mark.slow
@@ -236,9 +239,9 @@ def test_edited_outlines_rerun_only_their_tile(clean_run, tmp_path):
     tile = _edit_one_area(workdir / "demo" / "outlines.gpkg", tile_size=1.0)
     dry = snakemake(workdir, "-n")
     counts = job_counts(dry.stdout)
-    # The global steps (index, tiling pass) and the merges, plus one tile of many.
-    assert counts == {"tiles": 1, "tile_points": 1, "tile": 1, "merge": 1, "evaluate": 1,
-                      "carbonate": 1, "plots": 1, "all": 1}
+    # The index and the merges, plus one tile of many; the cloud is not read again.
+    assert counts == {"tiles": 1, "tile": 1, "merge": 1, "evaluate": 1,
+                      "carbonate": 1, "plots": N_FIGURES, "all": 1}
     assert f"output: results/tiles/{tile}/" in dry.stdout
     n_tiles = pq.read_metadata(clean_run / "results" / "tiles.parquet").num_rows
     assert n_tiles >= 4
@@ -260,8 +263,8 @@ def test_own_data_dry_run_knows_every_tile_before_any_job(clean_run, tmp_path):
     dry = snakemake(tmp_path, "-n", config=config).stdout
     counts = job_counts(dry)
     index = pq.read_table(clean_run / "results" / "tiles.parquet", columns=["tile", "n_outlines"])
-    assert counts == {"tiles": 1, "tile_points": 1, "tile": index.num_rows, "merge": 1,
-                      "evaluate": 1, "carbonate": 1, "plots": 1, "all": 1}
+    assert counts == {"tiles": 1, "partition": 1, "tile": index.num_rows, "merge": 1,
+                      "evaluate": 1, "carbonate": 1, "plots": N_FIGURES, "all": 1}
     # Each tile job's priority is its number of outlines: the largest tiles start first.
     priority = dict(re.findall(r"wildcards: tile=(\w+), digest=\w+\n\s+priority: (\d+)", dry))
     index = index.to_pydict()

@@ -630,7 +630,8 @@ def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",
     Parameters
     ----------
     points : str or list of str
-        One ``.xyz`` file written by :func:`write_tile_points`, or LAS/LAZ/COPC
+        One ``.xyz`` file written by :func:`write_tile_points`, the ``.cells``
+        parts of a point store (:mod:`oysterflow.store`), or LAS/LAZ/COPC
         files (paths or globs). COPC files are read by ``bounds`` only; LAS
         and LAZ files whose header extent misses the bounds are skipped, the
         others streamed and filtered.
@@ -648,6 +649,10 @@ def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",
     items = [points] if isinstance(points, str | Path) else list(points)
     if len(items) == 1 and str(items[0]).endswith(".xyz"):
         return read_points(items[0])
+    if items and all(str(p).endswith(".cells") for p in items):
+        from oysterflow import store
+
+        return store.read_bounds(items, bounds, outlines_crs, crs_mode)
     files, transforms = pointcloud.check_cloud(items, outlines_crs, crs_mode)
     xmin, ymin, xmax, ymax = bounds
     parts = []

@@ -1,14 +1,11 @@
 # Configuration, input checks and the per-tile bookkeeping shared by all rules.
 #
 # All of this runs at parse time, and every cluster job parses the Snakefile
-# again: keep it cheap. The tile list and the per-tile digests come from the
-# tile index ({results}/tiles.parquet, a few kB) while it is newer than the
-# outlines; only right after the outlines changed are they computed here, with
-# the same library calls as `oysterflow tiles`, so that a dry run already
-# lists exactly the tiles whose outlines changed.
+# again: keep it cheap. The tile list and the per-tile digests come from
+# oysterflow.rebuild (from the tile index while it is current), the store's
+# parts from the cloud files' headers (oysterflow.store.part_names).
 
 import glob
-import hashlib
 import os
 import shlex
 import sys
@@ -29,6 +26,7 @@ os.environ.update(
 RESULTS = config["results"].rstrip("/")
 TILES_DIR = f"{RESULTS}/tiles"
 TILE_INDEX = f"{RESULTS}/tiles.parquet"
+STORE_DIR = f"{RESULTS}/store"
 EVALUATION_DIR = f"{RESULTS}/evaluation"
 PLOTS_DIR = f"{RESULTS}/plots"
 DEMO_DIR = config["demo"]["dir"].rstrip("/")
@@ -124,92 +122,110 @@ def crs_options():
     return shlex.join(["--crs-mode", config["points_crs"]])
 
 
-def _index_is_current():
-    if not (os.path.exists(TILE_INDEX) and os.path.exists(OUTLINES)):
-        return False
-    return os.stat(TILE_INDEX).st_mtime_ns >= os.stat(OUTLINES).st_mtime_ns
-
-
-def _read_index():
-    import pyarrow.parquet as pq
-
-    columns = ["tile", "digest", "n_outlines", "tile_size"]
-    table = pq.read_table(TILE_INDEX, columns=columns).to_pydict()
-    if table["tile_size"] and table["tile_size"][0] != config["tile_size"]:
-        return None  # made with another tile size: `tiles` runs again
-    return table
-
-
-def _compute_index():
-    """What `oysterflow tiles` will write, computed in this process (same library calls)."""
-    from oysterflow import tiling
+@cache
+def _index():
+    """Tile id -> its digest and outline count (oysterflow.rebuild.tile_summary)."""
+    from oysterflow import rebuild
     from oysterflow.errors import OysterflowError
 
     try:
-        tiles, _ = tiling.index_of_file(OUTLINES, config["tile_size"], layer=config["layer"],
-                                        id_field=config["id_field"])
+        return rebuild.tile_summary(TILE_INDEX, OUTLINES, config["tile_size"],
+                                    config["layer"], config["id_field"])
     except OysterflowError as exc:
         raise WorkflowError(f"config key 'outlines': {exc}") from None
-    return {k: tiles[k].tolist() for k in ("tile", "digest", "n_outlines")}
 
 
-@cache
-def _index():
-    table = _read_index() if _index_is_current() else None
-    return table if table is not None else _compute_index()
+def outlines_digest():
+    """Digest of every tile's outlines and halo: the tile index is rebuilt when it
+    changes, not when the outline file is merely saved again."""
+    from oysterflow import rebuild
 
-
-@cache
-def _per_tile(column):
-    """Tile id -> one column of the tile index (sorted by grid position)."""
-    return dict(zip(_index()["tile"], _index()[column]))
+    return rebuild.settings_digest(tile_table())
 
 
 def tile_table():
     """Tile id -> content digest of its outlines and halo (sorted by grid position)."""
-    return _per_tile("digest")
+    return {tile: row["digest"] for tile, row in _index().items()}
 
 
 def tile_priority(wildcards):
     """A tile job's priority: its number of outlines. The largest tiles start first,
     so that none is left to run alone at the end (both schedulers honour it)."""
-    return _per_tile("n_outlines")[wildcards.tile]
+    return _index()[wildcards.tile]["n_outlines"]
 
 
 def tiles(wildcards=None):
     """The tile ids. On the demo, wait for the demo data (a checkpoint) first."""
     if USES_DEMO:
         checkpoints.demo.get()
-    return list(tile_table())
+    return list(_index())
 
 
-def _digest(*parts):
-    return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
+# The settings a tile's table depends on, by value (a reformatted flag re-runs nothing).
+TILE_SETTINGS = ("layer", "id_field", "points_crs", "centerline", "cleaning", "lift")
 
 
 @cache
-def cloud_digest():
-    """Size and modification time of every cloud file: a new cloud re-runs every tile."""
-    return _digest([(p, os.stat(p).st_size, os.stat(p).st_mtime_ns)
-                    for p in POINTS if os.path.exists(p)])
+def _tile_inputs_digest():
+    from oysterflow import rebuild
+
+    settings = rebuild.settings_digest({k: config[k] for k in TILE_SETTINGS})
+    return rebuild.cloud_digest(POINTS), settings
 
 
 def tile_digest(tile):
     """Everything a tile's table depends on: outlines, halo, cloud files, settings."""
-    return _digest(tile_table()[tile], cloud_digest(), outline_options(),
-                   centerline_options(), cleaning_options(), lift_options(), crs_options())
+    from oysterflow import rebuild
+
+    return rebuild.tile_digest(tile_table()[tile], *_tile_inputs_digest())
+
+
+@cache
+def _store_parts():
+    """Part name -> (cloud file, part, parts) of the point store (oysterflow.store)."""
+    from oysterflow import pointcloud, store
+    from oysterflow.errors import OysterflowError
+
+    try:
+        files = [pointcloud.check_file(p) for p in POINTS]
+        return store.part_names(files, config["store"]["part_points"])
+    except OysterflowError as exc:
+        raise WorkflowError(f"config key 'points': {exc}") from None
+
+
+def store_parts(wildcards=None):
+    """The point store's part files (none for COPC input: tiles read it by bounds)."""
+    if COPC:
+        return []
+    if USES_DEMO:
+        checkpoints.demo.get()
+    return [f"{STORE_DIR}/{name}.cells" for name in _store_parts()]
+
+
+def store_part(wildcards):
+    """The cloud file, part number and part count of one part of the store."""
+    if USES_DEMO:
+        checkpoints.demo.get()
+    try:
+        path, part, parts = _store_parts()[wildcards.part]
+    except KeyError:
+        raise WorkflowError(f"{wildcards.part!r} is not a part of the point store") from None
+    return {"points": str(path), "part": part, "parts": parts}
+
+
+def partition_threads(wildcards):
+    """store.threads, or the cores shared among the parts (at least one each)."""
+    if config["store"]["threads"]:
+        return config["store"]["threads"]
+    return max(1, workflow.cores // max(1, len(store_parts())))
 
 
 def tile_points_input(wildcards):
-    if COPC:
-        return POINTS
-    return ancient(f"{TILES_DIR}/points")
+    return POINTS if COPC else ancient(store_parts())
 
 
 def tile_points_option(wildcards, input):
-    if COPC:
-        return shlex.join(input.points)
-    return shlex.quote(f"{input.points}/{wildcards.tile}.xyz")
+    return shlex.join(input.points)
 
 
 def tile_tables(wildcards):
@@ -235,12 +251,33 @@ def carbonate_options():
     return shlex.join(opts)
 
 
+# What each figure draws besides the shells table (oysterflow.cli.plots).
+FIGURE_INPUTS = {"reef_map": ("outlines", "tiles"), "qa_gallery": ("outlines",),
+                 "buffer_accuracy": ("evaluation",)}
+
+
 def plot_inputs(wildcards):
-    inputs = {"shells": f"{RESULTS}/shells.parquet", "outlines": OUTLINES,
-              "tiles": TILE_INDEX}
-    if REFERENCE:
+    """One figure's inputs; the outline file by content (ancient: the tiles decide)."""
+    inputs = {"shells": f"{RESULTS}/shells.parquet"}
+    wanted = FIGURE_INPUTS.get(wildcards.figure, ())
+    if "outlines" in wanted:
+        inputs["outlines"] = ancient(OUTLINES)
+    if "tiles" in wanted:
+        inputs["tiles"] = ancient(TILE_INDEX)
+    if "evaluation" in wanted:
         inputs["evaluation"] = f"{EVALUATION_DIR}/buffers.parquet"
     return inputs
+
+
+def plot_options(wildcards, input):
+    opts = []
+    if "outlines" in input.keys():
+        opts += ["--outlines", input.outlines]
+    if "tiles" in input.keys():
+        opts += ["--tiles", input.tiles]
+    if "evaluation" in input.keys():
+        opts += ["--evaluation", os.path.dirname(input.evaluation)]
+    return shlex.join(opts) + (" " + outline_options() if "outlines" in input.keys() else "")
 
 
 def final_outputs():
@@ -269,3 +306,5 @@ def results_message():
 wildcard_constraints:
     tile=r"[^/]+",
     digest=r"[0-9a-f]{16}",
+    part=r"[^/]+",
+    figure=r"[a-z0-9_]+",

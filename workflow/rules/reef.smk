@@ -5,7 +5,8 @@
 rule merge:
     input:
         tables=tile_tables,
-        outlines=OUTLINES,
+        # the outline file by content: the index changes when it does
+        outlines=ancient(OUTLINES),
         # also the index itself: when `tiles` runs, the merge must run, and
         # through it the tiles whose digest (table name) changed
         index=TILE_INDEX,
@@ -37,7 +38,7 @@ rule evaluate:
     input:
         shells=f"{RESULTS}/shells.parquet",
         reference=REFERENCE or [],
-        outlines=OUTLINES,
+        outlines=ancient(OUTLINES),
     output:
         report(f"{EVALUATION_DIR}/table2.csv", caption="../report/table2.rst",
                category="Evaluation"),
@@ -86,31 +87,27 @@ rule carbonate:
         "oysterflow carbonate {input} -o {output} {params.options} > {log} 2>&1"
 
 
+# One job per figure, so that they run side by side; each reads only what it draws.
 rule plots:
     input:
         unpack(plot_inputs),
     output:
-        [
-            report(
-                f"{PLOTS_DIR}/{figure}.png",
-                caption=f"../report/{figure}.rst",
-                category="Figures",
-            )
-            for figure in figure_names()
-        ],
+        report(
+            f"{PLOTS_DIR}/{{figure}}.png",
+            caption="../report/{figure}.rst",
+            category="Figures",
+        ),
     params:
         out_dir=lambda wildcards, output: os.path.dirname(output[0]),
-        outline_options=outline_options(),
-        evaluation=f"--evaluation {EVALUATION_DIR}" if REFERENCE else "",
+        options=plot_options,
     log:
-        "logs/plots.log",
+        "logs/plots/{figure}.log",
     threads: 1
     conda:
         "../envs/oysterflow.yaml"
     resources:
-        mem_mb=4000,
-        runtime=30,
+        mem_mb=2000,
+        runtime=10,
     shell:
         "MPLBACKEND=Agg oysterflow plots {input.shells} --out-dir {params.out_dir}"
-        " --outlines {input.outlines} {params.outline_options} --tiles {input.tiles}"
-        " {params.evaluation} > {log} 2>&1"
+        " --figure {wildcards.figure} {params.options} > {log} 2>&1"

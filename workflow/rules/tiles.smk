@@ -1,30 +1,31 @@
-# Tiles: the index, one streaming pass writing each tile's points, and one job
-# per tile for central lines, cleaning, clipping and the 3D lift.
+# Tiles: the index, and one job per tile for central lines, cleaning, clipping
+# and the 3D lift, reading the tile's halo from the point store (store.smk).
 #
 # Incremental re-runs: a tile's table is named by its content digest
 # ({tile}/{digest}.parquet: its outlines, its halo, the cloud files and the
-# tool settings). When outlines change in one area, only the tiles whose digest
-# changed have a missing table, so only they run. Their inputs are ancient():
-# a rewritten outline file, tile index or tile-points folder does not make the
-# other tiles run again by modification time. (Snakemake 9.27 never re-checks
-# a job behind an ancient() input of a job that runs, snakemake#4166, so a
-# digest in params would be missed; a missing output is not: the merge runs
+# settings, by value; oysterflow.rebuild). When outlines change in one area,
+# only the tiles whose digest changed have a missing table, so only they run,
+# and they read the store, never the cloud. Their inputs are ancient(): a
+# rewritten outline file, tile index or store does not make the other tiles
+# run again by modification time. The index itself is rebuilt when the digest of
+# all tiles changes (params.content), so an outline file saved again with the
+# same content runs nothing. (Snakemake 9.27 never re-checks a job behind an
+# ancient() input of a job that runs, snakemake#4166, so a digest in the tile
+# jobs' params would be missed; a missing output is not: the merge runs
 # whenever the index changes, and asks for the new tables.)
-#
-# The tiling pass (LAS/LAZ only) depends on the index by modification time: a
-# tile whose halo grew needs its new points, so the pass runs again whenever
-# the index changes. It writes only the points near an outline (--outlines).
-# COPC input needs no pass: each tile reads its own bounds.
+# COPC input needs no store: each tile reads its own bounds.
 
 
 rule tiles:
     input:
-        OUTLINES,
+        # by content (params.content), not by modification time
+        ancient(OUTLINES),
     output:
         TILE_INDEX,
     params:
         tile_size=config["tile_size"],
         outline_options=outline_options(),
+        content=outlines_digest(),
     log:
         "logs/tiles.log",
     threads: 1
@@ -36,31 +37,6 @@ rule tiles:
     shell:
         "oysterflow tiles {input} -o {output} --tile-size {params.tile_size}"
         " {params.outline_options} > {log} 2>&1"
-
-
-rule tile_points:
-    input:
-        points=POINTS,
-        tiles=TILE_INDEX,
-        outlines=OUTLINES,
-    output:
-        directory(f"{TILES_DIR}/points"),
-    params:
-        crs_options=crs_options(),
-        outline_options=outline_options(),
-    log:
-        "logs/tile_points.log",
-    # lazrs decodes on every CPU it may use: the job says so
-    threads: workflow.cores
-    conda:
-        "../envs/oysterflow.yaml"
-    resources:
-        mem_mb=2000,
-        runtime=120,
-    shell:
-        "oysterflow tile-points {input.points} --tiles {input.tiles} --out-dir {output}"
-        " --outlines {input.outlines} {params.outline_options} --threads {threads}"
-        " {params.crs_options} > {log} 2>&1"
 
 
 rule tile:

@@ -50,6 +50,27 @@ properties:
     exclusiveMinimum: 0
     description: side of the square tiles, m (the grid is anchored at multiples of it)
     default: 3.0
+  store:
+    type: object
+    additionalProperties: false
+    description: the point store, the cloud partitioned once into plan cells (docs/pointcloud.md)
+    default: {}
+    properties:
+      cell_size:
+        type: number
+        exclusiveMinimum: 0
+        description: side of the store's plan cells, m (a tile reads the cells meeting its halo)
+        default: 0.5
+      part_points:
+        type: integer
+        minimum: 1
+        description: most points of one partition job; a larger LAS/LAZ file is split at LAZ chunks
+        default: 20000000
+      threads:
+        type: [integer, "null"]
+        minimum: 1
+        description: threads of one partition job; null shares the cores among the parts
+        default: null
   demo:
     type: object
     additionalProperties: false

@@ -19,6 +19,7 @@ COMMANDS = {
     "centerlines": ("centerlines", "2D central lines of shell outlines -> GeoParquet"),
     "demo": ("demo", "generate a synthetic demo reef (outlines, point cloud, references)"),
     "tiles": ("tiles", "tile index of an outline file"),
+    "partition": ("partition", "one part of the point store: a LAS/LAZ file's points by cell"),
     "tile-points": ("tile_points", "one streaming pass writing each tile's points"),
     "clip": ("clip", "clean (outlier/Poisson) and clip a tile's points to its outlines"),
     "lift": ("lift", "lift a tile's 2D central lines to 3D"),

@@ -33,6 +33,9 @@ def add_arguments(parser):
                         help="folder written by oysterflow evaluate (buffers.parquet)")
     parser.add_argument("--bin-width", type=float, default=0.02,
                         help="size-frequency class width, m (default: %(default)s)")
+    parser.add_argument("--figure", action="append", choices=FIGURES + EVALUATION_FIGURES,
+                        default=None, help="draw only this figure (repeatable; the workflow "
+                        "runs one job per figure)")
 
 
 def read_shells(path):
@@ -86,6 +89,11 @@ def run(args):
             raise OysterflowError(f"{path} not found; run oysterflow evaluate first")
         buffers = pq.read_table(path).to_pydict()
         figures["buffer_accuracy"] = lambda: plots.buffer_accuracy(buffers)
+    if args.figure:
+        missing = sorted(set(args.figure) - set(figures))
+        if missing:
+            raise OysterflowError(f"{missing[0]} needs --evaluation")
+        figures = {name: figures[name] for name in args.figure}
     out = Path(args.out_dir)
     for name, draw in figures.items():
         plots.save(draw(), out / f"{name}.png")

@@ -31,7 +31,8 @@ def add_tile_arguments(parser, points: bool = True):
     parser.add_argument("--id-field", default=None, help="id field (default: auto-detected)")
     if points:
         parser.add_argument("--points", nargs="+", required=True,
-                            help="the tile's points: a .xyz file from `oysterflow tile-points`, "
+                            help="the tile's points: the .cells parts of the point store "
+                            "(`oysterflow partition`), a .xyz file from `oysterflow tile-points`, "
                             "or LAS/LAZ/COPC files (COPC is read by the tile's halo bounds)")
         parser.add_argument("--crs-mode", choices=CRS_MODES, default="check",
                             help="how the cloud's CRS must relate to the outlines' "

@@ -1,0 +1,371 @@
+"""The point store: the cloud partitioned once into plan cells, read by cell.
+
+A reef cloud (paper, section 2.2: about 1e9 TLS points) is decoded once,
+independently of the outlines, into fixed square *cells* of the plan
+(``cell_size`` m, anchored at multiples of it in the cloud's own CRS). Each
+partition job handles one LAS/LAZ file or one range of its LAZ chunks and
+writes one *part* file; a tile job then reads, from every part, only the
+cells that meet its halo bounds (:func:`read_bounds`). New or moved outlines
+never rebuild the store; only a changed cloud or cell size does. The model
+is lidR's LAScatalog (chunk plus buffer read from the neighbours).
+
+Part file layout (``.cells``)::
+
+    magic "OYSTCEL1" | uint64 n | JSON header (n bytes) | cell table | cell blocks
+
+The header holds the source file and point range, the LAS scales and offsets,
+the cell size and the cloud's CRS (WKT); the cell table has one row per
+non-empty cell (:data:`CELL_TABLE`). A block holds a cell's raw LAS integers
+minus the cell's minimum, each column as uint16 where its range allows (else
+uint32), byte-shuffled and compressed with zstd. On the synthetic Stetten-like
+clouds this takes slightly less disk than the input LAZ, and decodes many times
+faster than it. Coordinates come back bit-identical to the decoded LAS ones
+(``X * scale + offset``). Parts are written under a temporary name and renamed
+into place, so a killed job leaves none half-written.
+
+Examples
+--------
+>>> import tempfile
+>>> part = Path(tempfile.mkdtemp()) / "a.cells"
+>>> raw = np.array([[10, 20, 30], [4_000, 15_000, 31]], dtype=np.int32).T
+>>> write_part(part, raw, scales=(1e-4,) * 3, offsets=(500000.0, 5300000.0, 170.0),
+...            cell_size=0.5)
+2
+>>> read_bounds([part], (500000.0, 5300000.0, 500000.5, 5300000.5)).tolist()
+[[500000.001, 5300000.002, 170.003]]
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from oysterflow.errors import OysterflowError
+
+MAGIC = b"OYSTCEL1"
+DEFAULT_CELL_SIZE = 0.5  # m; a 3 m tile's halo reads about 1.3x its own points
+DEFAULT_PART_POINTS = 20_000_000  # points per partition job: about 0.8 GB of peak memory
+CELL_TABLE = np.dtype([("cx", "<i8"), ("cy", "<i8"), ("count", "<i8"), ("offset", "<i8"),
+                       ("nbytes", "<i8"), ("base", "<i4", 3), ("width", "u1", 3),
+                       ("pad", "u1", 5)])
+CODEC = "zstd"
+EPSILON = 1e-6  # m; a tile reads the cells within it of its bounds
+
+
+def part_names(files, part_points: int = DEFAULT_PART_POINTS) -> dict:
+    """Name -> ``(file, part, n_parts)`` of every partition job of a cloud.
+
+    A file of ``n`` points gets ``ceil(n / part_points)`` parts, named
+    ``<file stem>-<part>``.
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace as F
+    >>> part_names([F(path=Path("a.laz"), point_count=5), F(path=Path("b.laz"), point_count=0)], 2)
+    {'a-0': (PosixPath('a.laz'), 0, 3), 'a-1': (PosixPath('a.laz'), 1, 3), \
+'a-2': (PosixPath('a.laz'), 2, 3), 'b-0': (PosixPath('b.laz'), 0, 1)}
+    """
+    if part_points < 1:
+        raise OysterflowError(f"points per partition job must be at least 1, not {part_points}")
+    names = {}
+    for f in files:
+        stem = Path(f.path).name.split(".")[0]
+        n = max(1, -(-int(f.point_count) // part_points))
+        for k in range(n):
+            name = f"{stem}-{k}"
+            if name in names:
+                raise OysterflowError(f"two cloud files are named {stem}: rename one "
+                                      "(each file's partition is named after it)")
+            names[name] = (Path(f.path), k, n)
+    return names
+
+
+def part_range(path, part: int, n_parts: int) -> tuple[int, int]:
+    """Points ``(start, stop)`` of part ``part`` of ``n_parts`` of a LAS/LAZ file.
+
+    A LAZ file is cut at chunk boundaries (its chunk table), so that no part
+    decodes a chunk that another part decodes too.
+    """
+    from oysterflow import pointcloud
+
+    f = pointcloud.check_file(path)
+    if not 0 <= part < n_parts:
+        raise OysterflowError(f"part {part} of {n_parts} does not exist")
+    cuts = np.linspace(0, f.point_count, n_parts + 1).astype(np.int64)
+    if f.compressed and n_parts > 1:
+        _, points, _, _ = pointcloud._laz_layout(f.path, f.point_count)
+        ends = np.r_[0, np.cumsum(points)]
+        cuts = ends[np.searchsorted(ends, cuts)]  # each cut moved to the next chunk start
+        cuts[-1] = f.point_count
+    return int(cuts[part]), int(cuts[part + 1])
+
+
+def partition(path, out, part: int = 0, n_parts: int = 1,
+              cell_size: float = DEFAULT_CELL_SIZE, chunk_size: int | None = None,
+              report=None) -> int:
+    """Decode one part of a LAS/LAZ file and write it, by cell, as a part file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A LAS or LAZ file (checked by :func:`oysterflow.pointcloud.check_file`).
+    out : str or Path
+        The part file to write (``.cells``).
+    part, n_parts : int
+        Which of the file's parts (:func:`part_range`).
+    cell_size : float
+        Cell side, m, in the cloud's CRS.
+    chunk_size : int, optional
+        Points decoded at a time.
+    report : callable, optional
+        Called with a progress line now and then.
+
+    Returns
+    -------
+    int
+        Points written.
+    """
+    from oysterflow import pointcloud
+
+    f = pointcloud.check_file(path)
+    if f.copc:
+        raise OysterflowError(f"{path}: a COPC file is read by bounds; it needs no partition")
+    start, stop = part_range(path, part, n_parts)
+    raw = np.empty((3, stop - start), dtype=np.int32)
+    cells = np.empty((2, stop - start), dtype=np.int32)
+    chunk_size = chunk_size or pointcloud.DEFAULT_CHUNK
+    buffer = np.empty(chunk_size)
+    done, scales, offsets = 0, (1.0,) * 3, (0.0,) * 3
+    for records, scales, offsets in pointcloud.iter_records(f.path, chunk_size, start, stop):
+        m = len(records)
+        if m > len(buffer):  # a run of whole LAZ chunks may pass chunk_size
+            buffer = np.empty(m)
+        for k, name in enumerate("XYZ"):
+            raw[k, done:done + m] = records[name]
+        _cells_of(raw[:, done:done + m], scales, offsets, cell_size, cells[:, done:done + m],
+                  buffer[:m])
+        done += m
+        if report is not None:
+            report(f"partition {Path(path).name} {part + 1}/{n_parts}: {done:,} / "
+                   f"{stop - start:,} points decoded")
+    crs = pointcloud.read_crs(f.path)
+    source = {"source": str(path), "start": start, "stop": stop,
+              "crs": None if crs is None else crs.to_wkt()}
+    return write_part(out, raw[:, :done], scales, offsets, cell_size, source,
+                      cells[:, :done])
+
+
+def _cells_of(raw, scales, offsets, cell_size, out=None, buffer=None):
+    """Cell column and row ``(2, n)`` (int32) of raw LAS points: ``floor(coordinate /
+    cell_size)`` of laspy's coordinates ``X * scale + offset``, up to rounding (a point
+    within :data:`EPSILON` of a cell edge may go to either cell)."""
+    out = np.empty((2, raw.shape[1]), dtype=np.int32) if out is None else out
+    buffer = np.empty(raw.shape[1]) if buffer is None else buffer
+    for k in range(2):
+        np.multiply(raw[k], scales[k] / cell_size, out=buffer)
+        buffer += offsets[k] / cell_size
+        np.floor(buffer, out=buffer)
+        out[k] = buffer
+    return out
+
+
+def write_part(path, raw: np.ndarray, scales, offsets, cell_size: float = DEFAULT_CELL_SIZE,
+               header: dict | None = None, cells: np.ndarray | None = None) -> int:
+    """Write raw LAS integers ``(3, n)`` (int32) by cell as one part file, atomically.
+
+    ``cells`` are the points' cells (:func:`_cells_of`) when already known.
+    Returns the number of points written.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    if not cell_size > 0:
+        raise OysterflowError(f"cell size must be positive, not {cell_size}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    n = raw.shape[1]
+    cx, cy = _cells_of(raw, scales, offsets, cell_size) if cells is None else cells
+    x0, y0 = (int(cx.min()), int(cy.min())) if n else (0, 0)
+    ny = int(cy.max()) - y0 + 1 if n else 1
+    wide = n and (int(cx.max()) - x0 + 1) * ny >= 2**31
+    key = (cx.astype(np.int64) if wide else cx) - x0
+    key *= ny
+    key += cy
+    key -= y0
+    del cx, cy, cells
+    # few cells (the usual case) sort by radix on 16-bit keys
+    order = np.argsort(key.astype(np.uint16) if n and key.max() < 65536 else key, kind="stable")
+    key = key[order]
+    cuts = np.flatnonzero(np.diff(key)) + 1
+    starts, stops = np.r_[0, cuts].astype(np.int64), np.r_[cuts, n].astype(np.int64)
+    if not n:
+        starts = stops = np.zeros(0, dtype=np.int64)
+    table = np.zeros(len(starts), dtype=CELL_TABLE)
+    table["cx"] = key[starts] // ny + x0
+    table["cy"] = key[starts] % ny + y0
+    table["count"] = stops - starts
+    del key
+
+    def encode(c):
+        block = raw[:, order[starts[c]:stops[c]]]
+        base = block.min(axis=1)
+        span = block.max(axis=1).astype(np.int64) - base
+        columns = [(block[k] - base[k]).astype(np.uint16 if span[k] < 65536 else np.uint32)
+                   for k in range(3)]
+        return base, [col.itemsize for col in columns], _compress(columns)
+
+    head = dict(header or {}, scales=list(map(float, scales)),
+                offsets=list(map(float, offsets)), cell_size=float(cell_size), points=int(n))
+    head_raw = json.dumps(head).encode()
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as out:
+            out.write(MAGIC + struct.pack("<Q", len(head_raw)) + head_raw)
+            table_at = out.tell()
+            out.write(table.tobytes())
+            offset = out.tell()
+            with ThreadPoolExecutor(min(4, os.cpu_count() or 1)) as pool:  # zstd frees the GIL
+                for c, (base, widths, data) in enumerate(pool.map(encode, range(len(table)))):
+                    table["base"][c], table["width"][c] = base, widths
+                    table["offset"][c], table["nbytes"][c] = offset, len(data)
+                    out.write(data)
+                    offset += len(data)
+            out.seek(table_at)
+            out.write(table.tobytes())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return n
+
+
+def _compress(columns) -> bytes:
+    """Byte-shuffled columns in one zstd frame (the high bytes of small offsets compress)."""
+    import pyarrow as pa
+
+    shuffled = b"".join(np.ascontiguousarray(c.view(np.uint8).reshape(-1, c.itemsize).T)
+                        .tobytes() for c in columns)
+    return pa.compress(shuffled, codec=CODEC, asbytes=True)
+
+
+def read_part_table(path):
+    """``(header, cell table)`` of a part file, or a clear error."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(16)
+            if len(head) < 16 or head[:8] != MAGIC:
+                raise OysterflowError(f"{path} is not an oysterflow point-store part")
+            (size,) = struct.unpack("<Q", head[8:])
+            header = json.loads(f.read(size))
+            n_cells = _cell_count(path, 16 + size)
+            table = np.frombuffer(f.read(n_cells * CELL_TABLE.itemsize), dtype=CELL_TABLE)
+    except FileNotFoundError:
+        raise OysterflowError(f"point-store part not found: {path}") from None
+    except (ValueError, UnicodeDecodeError):
+        raise OysterflowError(f"{path}: damaged point-store part (bad header)") from None
+    if len(table) != n_cells or (len(table) and int(table["offset"][-1] + table["nbytes"][-1])
+                                 != path.stat().st_size):
+        raise OysterflowError(f"{path}: truncated point-store part")
+    return header, table
+
+
+def _cell_count(path, table_at):
+    """Cells of a part: its table ends where the first block starts."""
+    with open(path, "rb") as f:
+        f.seek(table_at)
+        first = f.read(CELL_TABLE.itemsize)
+    if len(first) < CELL_TABLE.itemsize:
+        return 0
+    offset = int(np.frombuffer(first, dtype=CELL_TABLE)["offset"][0])
+    return (offset - table_at) // CELL_TABLE.itemsize
+
+
+def read_bounds(parts, bounds, outlines_crs=None, crs_mode: str = "check") -> np.ndarray:
+    """The points of a point store inside plan bounds, as float64 ``(n, 3)``, m.
+
+    Parameters
+    ----------
+    parts : list of str or Path
+        Part files written by :func:`partition`.
+    bounds : (xmin, ymin, xmax, ymax)
+        In the outlines' CRS, m; a point is inside when ``xmin <= x < xmax``
+        and ``ymin <= y < ymax``, as for a LAS file
+        (:func:`oysterflow.tiling.load_tile_points`).
+    outlines_crs, crs_mode
+        See :func:`oysterflow.pointcloud.crs_transform`; each part keeps its
+        cloud's CRS, and reprojected points are filtered after reprojection.
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        The transpose of a ``(3, n)`` array: each column is contiguous.
+    """
+    from oysterflow import pointcloud
+
+    selected = []
+    for path in parts:
+        header, table = read_part_table(path)
+        transform = pointcloud.crs_transform(header.get("crs"), outlines_crs, crs_mode, path)
+        box = bounds if transform is None else transform.bounds_in_cloud(bounds)
+        size = header["cell_size"]
+        lo = np.floor((np.asarray(box[:2]) - EPSILON) / size).astype(np.int64)
+        hi = np.floor((np.asarray(box[2:]) + EPSILON) / size).astype(np.int64)
+        rows = np.flatnonzero((table["cx"] >= lo[0]) & (table["cx"] <= hi[0])
+                              & (table["cy"] >= lo[1]) & (table["cy"] <= hi[1]))
+        if len(rows):
+            selected.append((path, header, table[rows], transform))
+    total = sum(int(t["count"].sum()) for _, _, t, _ in selected)
+    out = np.empty((3, total))  # an upper bound: pages past the kept points stay untouched
+    done = 0
+    for path, header, table, transform in selected:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            for cell in table:
+                xyz = _decode(fd, path, cell, header)
+                if transform is not None:
+                    xyz = np.ascontiguousarray(transform(xyz.T).T)
+                done += _keep_inside(xyz, bounds, out[:, done:])
+        finally:
+            os.close(fd)
+    return out[:, :done].T
+
+
+def _decode(fd, path, cell, header) -> np.ndarray:
+    """Coordinates ``(3, count)`` of one cell block."""
+    import pyarrow as pa
+
+    count, widths = int(cell["count"]), cell["width"].tolist()
+    data = os.pread(fd, int(cell["nbytes"]), int(cell["offset"]))
+    try:
+        raw = pa.decompress(data, decompressed_size=count * sum(widths), codec=CODEC,
+                            asbytes=True)
+    except (OSError, ValueError, pa.ArrowException):
+        raise OysterflowError(f"{path}: damaged point-store block") from None
+    xyz = np.empty((3, count))
+    at = 0
+    for k, width in enumerate(widths):
+        shuffled = np.frombuffer(raw, dtype=np.uint8, count=count * width, offset=at)
+        column = np.ascontiguousarray(shuffled.reshape(width, count).T).view(f"<u{width}")
+        at += count * width
+        xyz[k] = column.ravel()
+        xyz[k] += int(cell["base"][k])  # exact: integers below 2**53
+        xyz[k] *= header["scales"][k]  # laspy's coordinates: X * scale + offset
+        xyz[k] += header["offsets"][k]
+    return xyz
+
+
+def _keep_inside(xyz, bounds, out) -> int:
+    """Copy the points of ``xyz`` (3, m) inside ``bounds`` to the start of ``out``."""
+    xmin, ymin, xmax, ymax = bounds
+    x, y = xyz[0], xyz[1]
+    if x.min() >= xmin and x.max() < xmax and y.min() >= ymin and y.max() < ymax:
+        out[:, :len(x)] = xyz
+        return len(x)
+    inside = (x >= xmin) & (x < xmax) & (y >= ymin) & (y < ymax)
+    m = int(inside.sum())
+    for k in range(3):
+        np.compress(inside, xyz[k], out=out[k, :m])
+    return m

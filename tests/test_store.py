@@ -1,0 +1,143 @@
+import numpy as np
+import pytest
+from _points_helpers import plane_points, write_las
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from oysterflow import pointcloud, store, tiling
+from oysterflow.errors import OysterflowError
+
+
+def sorted_rows(xyz):
+    return xyz[np.lexsort(xyz.T[::-1])]
+
+
+def las_points(paths, bounds, crs=None, mode="check"):
+    return sorted_rows(tiling.load_tile_points([str(p) for p in paths], bounds, crs, mode))
+
+
+@pytest.fixture(scope="module")
+def cloud(tmp_path_factory):
+    """Two LAZ files (several LAZ chunks each) of a 3 m x 2 m patch, and their store
+    in 2 + 1 parts at 0.4 m cells."""
+    d = tmp_path_factory.mktemp("cloud")
+    a = plane_points(130_000, seed=1, size=2.0)
+    b = plane_points(60_000, seed=2, size=2.0)
+    b[:, 0] += 1.0
+    # points exactly on cell edges, in laspy's coordinates
+    a[:5, 0], a[:5, 1] = 500000.4, 5300000.8
+    files = [write_las(d / "a.laz", a, crs="EPSG:25833"),
+             write_las(d / "b.laz", b, crs="EPSG:25833")]
+    parts = []
+    for path, n in zip(files, (2, 1), strict=True):
+        for k in range(n):
+            out = d / "store" / f"{path.stem}-{k}.cells"
+            store.partition(path, out, k, n, cell_size=0.4, chunk_size=40_000)
+            parts.append(out)
+    return files, parts
+
+
+def test_parts_hold_every_point_once_cut_at_laz_chunks(cloud):
+    files, parts = cloud
+    heads = [store.read_part_table(p)[0] for p in parts]
+    a = pointcloud.check_file(files[0])
+    assert [(h["start"], h["stop"]) for h in heads[:2]] == [(0, heads[0]["stop"]),
+                                                           (heads[0]["stop"], a.point_count)]
+    assert heads[0]["stop"] % 50_000 == 0  # laspy's LAZ chunks hold 50,000 points
+    assert sum(h["points"] for h in heads) == 190_000
+    everything = store.read_bounds(parts, (-1e9, -1e9, 1e9, 1e9), "EPSG:25833")
+    assert np.array_equal(sorted_rows(everything),
+                          las_points(files, (-1e9, -1e9, 1e9, 1e9), "EPSG:25833"))
+
+
+@settings(max_examples=25, deadline=None)
+@given(x0=st.floats(-0.2, 3.0), y0=st.floats(-0.2, 2.0), w=st.floats(0.0, 2.5),
+       h=st.floats(0.0, 2.5))
+def test_bounds_read_from_the_store_equal_the_cloud_bit_for_bit(cloud, x0, y0, w, h):
+    files, parts = cloud
+    bounds = (500000 + x0, 5300000 + y0, 500000 + x0 + w, 5300000 + y0 + h)
+    got = store.read_bounds(parts, bounds, "EPSG:25833")
+    assert got.shape[1] == 3
+    assert np.array_equal(sorted_rows(got), las_points(files, bounds, "EPSG:25833"))
+
+
+def test_points_on_cell_edges_are_found_from_both_sides(cloud):
+    files, parts = cloud
+    for bounds in [(500000.4, 5300000.8, 500000.5, 5300000.9),
+                   (500000.3, 5300000.7, 500000.4, 5300000.8)]:
+        assert np.array_equal(sorted_rows(store.read_bounds(parts, bounds, "EPSG:25833")),
+                              las_points(files, bounds, "EPSG:25833"))
+    inside = store.read_bounds(parts, (500000.4, 5300000.8, 500000.5, 5300000.9), "EPSG:25833")
+    assert ((inside[:, 0] == 500000.4) & (inside[:, 1] == 5300000.8)).sum() == 5
+
+
+def test_wide_cells_and_tall_columns_fall_back_to_32_bits(tmp_path):
+    xyz = plane_points(5000, seed=3, size=9.0)
+    xyz[::7, 2] += 50.0  # a z span of 50 m: 500,000 steps of 0.1 mm
+    path = write_las(tmp_path / "wide.las", xyz)
+    out = tmp_path / "wide.cells"
+    store.partition(path, out, cell_size=8.0)
+    _, table = store.read_part_table(out)
+    assert (table["width"] == 4).any()
+    bounds = (500001.0, 5300001.0, 500008.5, 5300007.0)
+    assert np.array_equal(sorted_rows(store.read_bounds([out], bounds)),
+                          las_points([path], bounds))
+
+
+def test_reprojected_reads_equal_the_reprojected_cloud(tmp_path):
+    xyz = plane_points(20_000, seed=4, size=3.0)
+    path = write_las(tmp_path / "utm32.las", xyz, crs="EPSG:25832")
+    out = tmp_path / "utm32.cells"
+    store.partition(path, out, cell_size=0.5)
+    whole = las_points([path], (-1e9, -1e9, 1e9, 1e9), "EPSG:25833", "transform")
+    x0, y0 = whole[:, :2].min(axis=0)
+    bounds = (x0 + 0.7, y0 + 0.9, x0 + 2.1, y0 + 2.4)
+    got = sorted_rows(store.read_bounds([out], bounds, "EPSG:25833", "transform"))
+    assert len(got) > 1000
+    assert np.array_equal(got, las_points([path], bounds, "EPSG:25833", "transform"))
+    with pytest.raises(OysterflowError, match="CRS mismatch"):
+        store.read_bounds([out], bounds, "EPSG:25833")
+
+
+def test_damaged_or_foreign_parts_are_refused(cloud, tmp_path):
+    _, parts = cloud
+    raw = parts[0].read_bytes()
+    cut = tmp_path / "cut.cells"
+    cut.write_bytes(raw[:-100])
+    with pytest.raises(OysterflowError, match="truncated"):
+        store.read_bounds([cut], (-1e9, -1e9, 1e9, 1e9), "EPSG:25833")
+    flipped = tmp_path / "flipped.cells"
+    data = bytearray(raw)
+    data[-50:] = bytes(50)
+    flipped.write_bytes(bytes(data))
+    with pytest.raises(OysterflowError, match="damaged"):
+        store.read_bounds([flipped], (-1e9, -1e9, 1e9, 1e9), "EPSG:25833")
+    foreign = tmp_path / "foreign.cells"
+    foreign.write_bytes(b"not a store part at all")
+    with pytest.raises(OysterflowError, match="not an oysterflow point-store part"):
+        store.read_part_table(foreign)
+
+
+def test_part_names_split_large_files_and_refuse_twins():
+    from types import SimpleNamespace as F
+
+    names = store.part_names([F(path="x/scan.laz", point_count=45), F(path="y.las",
+                                                                      point_count=3)], 20)
+    assert list(names) == ["scan-0", "scan-1", "scan-2", "y-0"]
+    assert names["scan-2"][1:] == (2, 3)
+    with pytest.raises(OysterflowError, match="named scan"):
+        store.part_names([F(path="a/scan.laz", point_count=1), F(path="b/scan.laz",
+                                                                 point_count=1)])
+
+
+def test_partition_command_writes_a_part_and_the_tile_reads_it(cloud, tmp_path):
+    from oysterflow.cli import main
+
+    files, _ = cloud
+    out = tmp_path / "b-0.cells"
+    assert main(["partition", str(files[1]), "-o", str(out), "--cell-size", "0.3"]) == 0
+    bounds = (500001.2, 5300000.3, 500002.0, 5300001.1)
+    assert np.array_equal(sorted_rows(tiling.load_tile_points([out], bounds, "EPSG:25833")),
+                          las_points([files[1]], bounds, "EPSG:25833"))
+    assert main(["partition", str(files[1]), "-o", str(out), "--part", "3",
+                 "--parts", "2"]) == 2
