@@ -202,16 +202,17 @@ def jobs_run(log: str) -> dict:
     return counts
 
 
-def append_outlines(path: Path, n: int = 10, seed: int = 5) -> None:
-    """Append ``n`` outlines (half-size copies of existing ones, in one corner), as a
-    user drawing new shells in one area would."""
+def append_outlines(path: Path, n: int = 10) -> None:
+    """Append ``n`` outlines (half-size copies of the ``n`` outlines nearest the middle
+    of the reef), as a user drawing new shells in one area would."""
     import pyogrio.raw
     import shapely
 
     meta, _, wkb, fields = pyogrio.raw.read(path)
     polygons = shapely.from_wkb(wkb)
     centres = shapely.centroid(polygons)
-    corner = np.argsort(shapely.get_x(centres) + shapely.get_y(centres))[:n]
+    x, y = shapely.get_x(centres), shapely.get_y(centres)
+    corner = np.argsort(np.hypot(x - np.median(x), y - np.median(y)))[:n]
     added = np.array([shapely.affinity.scale(polygons[i], 0.5, 0.5) for i in corner])
     names = list(meta["fields"])
     id_column = names.index("shell_id")

@@ -1,20 +1,21 @@
-"""The demo through profiles/slurm on a real SLURM controller.
+"""A 2-file reef through profiles/slurm on a real SLURM controller.
 
 Needs a running controller (`.ci/slurm-up.sh` starts a single-node one on
 localhost; `.ci/run` does so and sets OYSTERFLOW_REQUIRE_SLURM=1, which turns
-the skip into a failure). The tables must equal those of the local run.
+the skip into a failure). The partition jobs of the two cloud files must be
+separate SLURM jobs, and the tables must equal those of the local run.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
+import sys
 
 import pytest
-from test_workflow import ROOT, assert_same_tables, clean_run, workflow_run
-
-__all__ = ["clean_run"]  # the session fixture shared with test_workflow
+from test_workflow import ROOT, assert_same_tables, snakemake
 
 
 def slurm_answers() -> str | None:
@@ -34,8 +35,6 @@ def slurm_answers() -> str | None:
     return None
 
 
-# Session scope, listed before clean_run: pytest sets up wider scopes first, and the
-# local run is not needed when the test is skipped.
 @pytest.fixture(scope="session")
 def slurm():
     reason = slurm_answers()
@@ -45,15 +44,54 @@ def slurm():
         pytest.skip(reason)
 
 
+CONFIG = ("outlines: data/outlines.gpkg\npoints: [data/cloud_*.laz]\n"
+          "reference: data/reference.gpkg\ntile_size: 1.0\ndemo:\n  dir: unused\n")
+
+
+@pytest.fixture(scope="session")
+def two_file_reef(slurm, tmp_path_factory):
+    """A reef whose cloud is two LAZ files, and its workflow run on the local cores."""
+    data = tmp_path_factory.mktemp("two-files") / "data"
+    subprocess.run([sys.executable, "-m", "oysterflow", "demo", "--out-dir", str(data),
+                    "--n-shells", "40", "--seed", "3", "--density", "5", "--n-files", "2"],
+                   check=True, capture_output=True)
+    local = tmp_path_factory.mktemp("local")
+    shutil.copytree(data, local / "data")
+    (local / "reef.yaml").write_text(CONFIG)
+    snakemake(local, "--cores", "2", config=local / "reef.yaml")
+    return data, local
+
+
+def slurm_job(job_id: str) -> dict:
+    """The fields of ``scontrol show job`` (finished jobs stay for MinJobAge)."""
+    out = subprocess.run(["scontrol", "show", "job", job_id], capture_output=True, text=True,
+                         timeout=10).stdout
+    return dict(re.findall(r"(\w+)=(\S+)", out))
+
+
 @pytest.mark.slow
 @pytest.mark.slurm
-def test_slurm_profile_run_equals_the_local_run(slurm, clean_run, tmp_path_factory):
-    workdir = workflow_run(
-        "slurm", tmp_path_factory, "--workflow-profile", str(ROOT / "profiles" / "slurm"),
-        # a test cluster answers at once: check job states early; keep the job logs
-        "--slurm-init-seconds-before-status-checks", "2", "--slurm-keep-successful-logs")
-    assert_same_tables(clean_run, workdir)
-    # The jobs really went through SLURM, with the tile jobs grouped.
-    logs = list((workdir / "logs" / "slurm").rglob("*.log"))
-    assert logs, "no SLURM job logs"
-    assert any("group_tiles" in str(p) for p in logs), [str(p) for p in logs]
+def test_partition_jobs_run_as_separate_slurm_jobs_and_tables_equal_local(two_file_reef,
+                                                                         tmp_path):
+    data, local = two_file_reef
+    workdir = tmp_path / "slurm"
+    shutil.copytree(data, workdir / "data")
+    (workdir / "reef.yaml").write_text(CONFIG)
+    snakemake(workdir, "--workflow-profile", str(ROOT / "profiles" / "slurm"),
+              # a test cluster answers at once: check job states early; keep the job logs
+              "--slurm-init-seconds-before-status-checks", "2", "--slurm-keep-successful-logs",
+              config=workdir / "reef.yaml")
+    assert_same_tables(local, workdir)
+    logs = workdir / "logs" / "slurm"
+    # One SLURM job per cloud file's partition, named by the executor's log folders
+    # .../rule_partition/<part>/<SLURM job id>.log
+    parts = {p.parent.name: p.stem for p in logs.glob("rule_partition/*/*.log")}
+    assert sorted(parts) == ["cloud_1-0", "cloud_2-0"], parts
+    ids = list(parts.values())
+    assert len(set(ids)) == 2 and all(i.isdigit() for i in ids), parts
+    for part, job_id in parts.items():
+        job = slurm_job(job_id)
+        assert job.get("JobState") == "COMPLETED", (part, job)
+        assert "rule_partition" in job.get("Comment", ""), (part, job)
+    # The tile jobs still go in groups.
+    assert any("group_tiles" in str(p) for p in logs.rglob("*.log"))
