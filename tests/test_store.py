@@ -141,3 +141,27 @@ def test_partition_command_writes_a_part_and_the_tile_reads_it(cloud, tmp_path):
                           las_points([files[1]], bounds, "EPSG:25833"))
     assert main(["partition", str(files[1]), "-o", str(out), "--part", "3",
                  "--parts", "2"]) == 2
+
+
+def test_a_tile_reads_only_its_points_near_outlines_the_same_from_store_and_cloud(cloud):
+    import shapely
+    from test_tiling import outlines_of
+
+    files, parts = cloud
+    discs = [shapely.Point(500000.0 + x, 5300000.0 + y).buffer(r)
+             for x, y, r in [(0.5, 0.5, 0.2), (1.3, 1.1, 0.35), (2.4, 0.6, 0.15)]]
+    outlines = outlines_of(discs)
+    tiles = tiling.tile_index(outlines, tile_size=1.5)
+    for row in range(len(tiles["tile"])):
+        router = tiling.router_of(tiles, row, outlines)
+        halo = tiling.halo_bounds(tiles, row)
+        got = sorted_rows(store.read_bounds(parts, halo, "EPSG:25833", router=router))
+        assert np.array_equal(got, sorted_rows(tiling.load_tile_points(
+            [str(p) for p in files], halo, "EPSG:25833", router=router)))
+        whole = las_points(files, halo, "EPSG:25833")
+        assert 0 < len(got) < len(whole)
+        for i in tiles["shell_ids"][row]:  # every point inside an outline of the tile is kept
+            disc = discs[i - 1]
+            inside = whole[shapely.contains_xy(disc, whole[:, 0], whole[:, 1])]
+            assert len(inside) and len(np.intersect1d(
+                inside.view([("", float)] * 3), got.view([("", float)] * 3))) == len(inside)

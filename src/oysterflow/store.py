@@ -283,7 +283,8 @@ def _cell_count(path, table_at):
     return (offset - table_at) // CELL_TABLE.itemsize
 
 
-def read_bounds(parts, bounds, outlines_crs=None, crs_mode: str = "check") -> np.ndarray:
+def read_bounds(parts, bounds, outlines_crs=None, crs_mode: str = "check",
+                router=None) -> np.ndarray:
     """The points of a point store inside plan bounds, as float64 ``(n, 3)``, m.
 
     Parameters
@@ -297,6 +298,10 @@ def read_bounds(parts, bounds, outlines_crs=None, crs_mode: str = "check") -> np
     outlines_crs, crs_mode
         See :func:`oysterflow.pointcloud.crs_transform`; each part keeps its
         cloud's CRS, and reprojected points are filtered after reprojection.
+    router : oysterflow.tiling.TileRouter, optional
+        Of one tile whose halo lies within ``bounds``: only the points it routes
+        to the tile are kept (its cells near the outlines), tested on the stored
+        integers before they become coordinates.
 
     Returns
     -------
@@ -306,9 +311,13 @@ def read_bounds(parts, bounds, outlines_crs=None, crs_mode: str = "check") -> np
     from oysterflow import pointcloud
 
     selected = []
+    transforms = {}
     for path in parts:
         header, table = read_part_table(path)
-        transform = pointcloud.crs_transform(header.get("crs"), outlines_crs, crs_mode, path)
+        crs = header.get("crs")
+        if crs not in transforms:  # the parts of one cloud share their CRS
+            transforms[crs] = pointcloud.crs_transform(crs, outlines_crs, crs_mode, path)
+        transform = transforms[crs]
         box = bounds if transform is None else transform.bounds_in_cloud(bounds)
         size = header["cell_size"]
         lo = np.floor((np.asarray(box[:2]) - EPSILON) / size).astype(np.int64)
@@ -324,17 +333,29 @@ def read_bounds(parts, bounds, outlines_crs=None, crs_mode: str = "check") -> np
         fd = os.open(path, os.O_RDONLY)
         try:
             for cell in table:
-                xyz = _decode(fd, path, cell, header)
+                raw = _decode(fd, path, cell)
+                if transform is None and router is not None:
+                    keep, _ = router.route(raw[0], raw[1], header["scales"][:2],
+                                           header["offsets"][:2])
+                    done += _coordinates(raw[:, keep], header, out[:, done:])
+                    continue
+                xyz = np.empty(raw.shape)
+                _coordinates(raw, header, xyz)
                 if transform is not None:
                     xyz = np.ascontiguousarray(transform(xyz.T).T)
-                done += _keep_inside(xyz, bounds, out[:, done:])
+                m = _keep_inside(xyz, bounds, out[:, done:])
+                if router is not None and m:
+                    keep, _ = router.route(out[0, done:done + m], out[1, done:done + m])
+                    out[:, done:done + len(keep)] = out[:, done + keep]
+                    m = len(keep)
+                done += m
         finally:
             os.close(fd)
     return out[:, :done].T
 
 
-def _decode(fd, path, cell, header) -> np.ndarray:
-    """Coordinates ``(3, count)`` of one cell block."""
+def _decode(fd, path, cell) -> np.ndarray:
+    """The raw LAS integers ``(3, count)`` (int64) of one cell block."""
     import pyarrow as pa
 
     count, widths = int(cell["count"]), cell["width"].tolist()
@@ -344,17 +365,23 @@ def _decode(fd, path, cell, header) -> np.ndarray:
                             asbytes=True)
     except (OSError, ValueError, pa.ArrowException):
         raise OysterflowError(f"{path}: damaged point-store block") from None
-    xyz = np.empty((3, count))
+    out = np.empty((3, count), dtype=np.int64)
     at = 0
     for k, width in enumerate(widths):
         shuffled = np.frombuffer(raw, dtype=np.uint8, count=count * width, offset=at)
-        column = np.ascontiguousarray(shuffled.reshape(width, count).T).view(f"<u{width}")
+        out[k] = np.ascontiguousarray(shuffled.reshape(width, count).T).view(f"<u{width}")[:, 0]
+        out[k] += int(cell["base"][k])
         at += count * width
-        xyz[k] = column.ravel()
-        xyz[k] += int(cell["base"][k])  # exact: integers below 2**53
-        xyz[k] *= header["scales"][k]  # laspy's coordinates: X * scale + offset
-        xyz[k] += header["offsets"][k]
-    return xyz
+    return out
+
+
+def _coordinates(raw, header, out) -> int:
+    """laspy's coordinates ``X * scale + offset`` of raw integers ``(3, m)`` into ``out``."""
+    m = raw.shape[1]
+    for k in range(3):
+        np.multiply(raw[k], header["scales"][k], out=out[k, :m])  # exact below 2**53
+        out[k, :m] += header["offsets"][k]
+    return m
 
 
 def _keep_inside(xyz, bounds, out) -> int:

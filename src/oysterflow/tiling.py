@@ -623,8 +623,16 @@ def _read_columns(f, out, raw, scale_offset) -> bool:
     return True
 
 
+def router_of(tiles: dict, row: int, outlines) -> TileRouter:
+    """The :class:`TileRouter` of tile ``row`` alone, keeping the routing cells
+    (tile size / :data:`SNAP`) of its halo that touch one of its outlines: every
+    point its shells can use. ``outlines`` must hold the tile's outlines."""
+    return TileRouter({k: v[row:row + 1] for k, v in tiles.items() if k != "assignment"},
+                      outlines)
+
+
 def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",
-                     chunk_size: int = 2_000_000) -> np.ndarray:
+                     chunk_size: int = 2_000_000, router=None) -> np.ndarray:
     """A tile's points, from a ``.xyz`` tile-points file or from the cloud itself.
 
     Parameters
@@ -639,6 +647,10 @@ def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",
         The tile's halo bounds in the outlines' CRS, m.
     outlines_crs, crs_mode
         See :func:`oysterflow.pointcloud.crs_transform`.
+    router : TileRouter, optional
+        A tile's router (:func:`router_of`): only the points of its cells near
+        the outlines are kept (from a point store, tested before the stored
+        integers become coordinates).
 
     Returns
     -------
@@ -648,11 +660,12 @@ def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",
 
     items = [points] if isinstance(points, str | Path) else list(points)
     if len(items) == 1 and str(items[0]).endswith(".xyz"):
-        return read_points(items[0])
+        xyz = read_points(items[0])
+        return xyz if router is None else xyz[router.route(xyz[:, 0], xyz[:, 1])[0]]
     if items and all(str(p).endswith(".cells") for p in items):
         from oysterflow import store
 
-        return store.read_bounds(items, bounds, outlines_crs, crs_mode)
+        return store.read_bounds(items, bounds, outlines_crs, crs_mode, router)
     files, transforms = pointcloud.check_cloud(items, outlines_crs, crs_mode)
     xmin, ymin, xmax, ymax = bounds
     parts = []
@@ -667,4 +680,8 @@ def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",
             inside = ((xyz[:, 0] >= xmin) & (xyz[:, 0] < xmax)
                       & (xyz[:, 1] >= ymin) & (xyz[:, 1] < ymax))
             parts.append(xyz[inside])
-    return np.concatenate(parts) if parts else np.zeros((0, 3))
+    xyz = np.concatenate(parts) if parts else np.zeros((0, 3))
+    if router is not None:
+        keep, _ = router.route(xyz[:, 0], xyz[:, 1])
+        xyz = xyz[keep]
+    return xyz

@@ -104,13 +104,17 @@ def tile_outlines(args):
     return tiles, row, crs, outlines, rows
 
 
-def tile_points(args, tiles, row, crs):
+def tile_points(args, tiles, row, crs, outlines=None):
+    """The tile's halo points; with the tile's ``outlines``, only those near them."""
     from oysterflow import tiling
 
     t0 = time.perf_counter()
+    router = None if outlines is None else tiling.router_of(tiles, row, outlines)
     xyz = tiling.load_tile_points(args.points, tiling.halo_bounds(tiles, row), crs,
-                                  args.crs_mode)
-    progress(f"tile {args.tile}: {len(xyz):,} points read in {time.perf_counter() - t0:.1f} s")
+                                  args.crs_mode, router=router)
+    near = "" if router is None else " near its outlines"
+    progress(f"tile {args.tile}: {len(xyz):,} points{near} read in "
+             f"{time.perf_counter() - t0:.1f} s")
     return xyz
 
 
@@ -158,7 +162,7 @@ def run(args):
 
     cleaning, lifting, params = cleaning_from(args), lifting_from(args), centerline_params(args)
     tiles, row, crs, outlines, rows = tile_outlines(args)
-    xyz = tile_points(args, tiles, row, crs)  # bad clouds are refused before any work
+    xyz = tile_points(args, tiles, row, crs, outlines)  # bad clouds are refused before any work
     t0 = time.perf_counter()
     lines2d = centerlines(outlines.polygons[rows], params)
     progress(f"tile {args.tile}: {len(rows)} central lines in {time.perf_counter() - t0:.1f} s")
