@@ -350,6 +350,9 @@ def reef_map(outlines=None, lines=None, classes=None, tiles=None, tile_ids=None)
     aspect = (ymax - ymin) / max(xmax - xmin, 1e-9)
     fig = _figure(10.0, float(np.clip(10.0 * aspect, 4, 14)) + 0.8)
     ax = fig.add_subplot()
+    # Drawn at 120 dpi: detail under half a pixel is simplified away (a whole reef's
+    # outlines have millions of vertices).
+    pixel = max(xmax - xmin, ymax - ymin) / (10.0 * 120)
     if tiles is not None:
         for i, box in enumerate(tiles):
             bx0, by0, bx1, by1 = box.bounds
@@ -363,7 +366,7 @@ def reef_map(outlines=None, lines=None, classes=None, tiles=None, tile_ids=None)
         kind = (np.full(len(outlines), "ok", dtype=object) if classes is None
                 else np.asarray(classes, dtype=object))
         present = ~shapely.is_missing(outlines)
-        polys = [np.asarray(p.exterior.coords)[:, :2] - origin for p in outlines[present]]
+        polys = _pieces(shapely.get_exterior_ring(outlines[present]), origin, pixel)
         # Flagged outlines get a light tint of the flag's colour and its edge,
         # so their central line (drawn in the full colour) stays visible.
         faces = [to_rgba(COLORS[k], 0.3) if k != "ok" else "#e8dcc2" for k in kind[present]]
@@ -375,7 +378,7 @@ def reef_map(outlines=None, lines=None, classes=None, tiles=None, tile_ids=None)
         for name in ("ok", "residual", "encrusted", "curved"):
             m = (classes == name) & ~shapely.is_missing(lines)
             if m.any():
-                segs = [shapely.get_coordinates(g) - origin for g in lines[m]]
+                segs = _pieces(lines[m], origin, pixel)
                 ax.add_collection(LineCollection(segs, colors=COLORS[name],
                                                  lw=0.9 if name == "ok" else 1.8,
                                                  label=_label(name, m.sum())))
@@ -391,6 +394,15 @@ def reef_map(outlines=None, lines=None, classes=None, tiles=None, tile_ids=None)
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=3, fontsize=9,
                   frameon=False)
     return fig
+
+
+def _pieces(geometries, origin, pixel):
+    """The 2D vertex arrays of lines or rings, simplified to half a ``pixel``, minus
+    ``origin``."""
+    simple = shapely.simplify(geometries, pixel / 2, preserve_topology=False)
+    xy, which = shapely.get_coordinates(simple, return_index=True)
+    cuts = np.searchsorted(which, np.arange(1, len(geometries)))
+    return np.split(xy - origin, cuts)
 
 
 def suspicious(shells, n: int = GALLERY_SIZE):
