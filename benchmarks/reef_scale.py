@@ -123,7 +123,10 @@ def make_reef(work: Path, n_shells: int, area: float, density: float, seed: int 
     n_files = max(2, round(area * density * 1e4 / POINTS_PER_FILE))
     paths = [work / f"cloud_{k + 1:02d}.laz" for k in range(n_files)]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(2) as pool:
+    # not fork: this process may already hold lazrs' and the sampler's threads
+    import multiprocessing
+
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("forkserver")) as pool:
         n = sum(pool.map(_write_band, [(r, seed, density, k, n_files, p)
                                       for k, p in enumerate(paths)]))
     write_vector(work / "outlines.gpkg", r["outline"],
@@ -135,16 +138,22 @@ def make_reef(work: Path, n_shells: int, area: float, density: float, seed: int 
     return paths
 
 
-def bare_decode(paths) -> tuple[float, int]:
+def bare_decode(paths) -> tuple[float, int, float]:
+    """Wall time, points and CPU time (all threads) of decoding every file."""
     import laspy
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     n = 0
     for p in paths:
         with laspy.open(p, laz_backend=laspy.LazBackend.LazrsParallel) as f:
             for chunk in f.chunk_iterator(2_000_000):
                 n += len(chunk)
-    return time.perf_counter() - t0, n
+    return time.perf_counter() - t0, n, time.process_time() - c0
+
+
+def children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 class JobSampler(threading.Thread):
@@ -234,11 +243,12 @@ def bench(name: str, n_shells: int, area: float, density: float, work: Path):
     reef_dir = work / f"reef-{name}"
     paths = make_reef(reef_dir, n_shells, area, density)
     laz = sum(p.stat().st_size for p in paths)
-    decode, n_points = bare_decode(paths)
+    decode, n_points, decode_cpu = bare_decode(paths)
     load = os.getloadavg()[0]
     print(f"  {n_points:,} points in {len(paths)} LAZ files ({laz / 1e9:.2f} GB); "
           f"load average before the run {load:.1f}")
-    print(f"  bare decode: {decode:.1f} s ({n_points / decode / 1e6:.1f} M points/s)")
+    print(f"  bare decode: {decode:.1f} s ({n_points / decode / 1e6:.1f} M points/s), "
+          f"{decode_cpu:.1f} CPU-s")
     run_dir = work / f"run-{name}"
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir()
@@ -247,12 +257,18 @@ def bench(name: str, n_shells: int, area: float, density: float, work: Path):
     config.write_text(f"outlines: outlines.gpkg\npoints: [{', '.join(map(str, paths))}]\n"
                       "reference: null\ndemo:\n  dir: unused\n")
     children_before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    cpu0 = children_cpu()
     wall, log, sampler = run_workflow(run_dir, config)
+    cpu = children_cpu() - cpu0
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    decode_after, _ = bare_decode(paths)
+    decode_after, _, decode_cpu_after = bare_decode(paths)
     print(f"  full workflow, cold: {wall:.1f} s = {wall / decode:.2f}x the decode before it, "
           f"{wall / decode_after:.2f}x the decode after it ({decode_after:.1f} s); "
           f"{wall / n_points * 1e9:.0f} ns per point")
+    print(f"  CPU: workflow {cpu:.1f} CPU-s = {cpu / decode_cpu:.2f}x / "
+          f"{cpu / decode_cpu_after:.2f}x the decode's CPU before / after it "
+          f"({decode_cpu:.1f} / {decode_cpu_after:.1f} CPU-s); load average now "
+          f"{os.getloadavg()[0]:.1f}")
     print("  phases (first start to last end; peak RSS per job):")
     for command, (first, last, rss, pids) in sorted(sampler.seen.items(),
                                                     key=lambda kv: kv[1][0]):
@@ -264,17 +280,21 @@ def bench(name: str, n_shells: int, area: float, density: float, work: Path):
     print(f"  intermediates: store {store / 1e9:.2f} GB + tile tables {tiles / 1e6:.1f} MB = "
           f"{(store + tiles) / laz:.2f}x the input LAZ")
     append_outlines(run_dir / "outlines.gpkg")
+    cpu0 = children_cpu()
     rebuild, log2, sampler2 = run_workflow(run_dir, config)
+    rebuild_cpu = children_cpu() - cpu0
     jobs = jobs_run(log2)
     raw = [c for c in sampler2.seen if c in ("partition", "tile-points")]
     print(f"  rebuild after appending 10 outlines: {rebuild:.1f} s = "
-          f"{100 * rebuild / wall:.1f}% of the full run; jobs {jobs}; "
+          f"{100 * rebuild / wall:.1f}% of the full run ({rebuild_cpu:.1f} CPU-s = "
+          f"{100 * rebuild_cpu / cpu:.1f}% of its CPU); jobs {jobs}; "
           f"jobs reading the raw cloud: {raw or 'none'}")
     for command, (first, last, rss, pids) in sorted(sampler2.seen.items(),
                                                     key=lambda kv: kv[1][0]):
         print(f"    {command:<12} {len(pids):>4} jobs  {last - first:7.1f} s  "
               f"{rss / 1e9:5.2f} GB")
-    return {"points": n_points, "decode": decode, "wall": wall, "rebuild": rebuild}
+    return {"points": n_points, "decode": decode, "wall": wall, "rebuild": rebuild,
+            "cpu": cpu, "decode_cpu": decode_cpu}
 
 
 def main():
@@ -300,8 +320,11 @@ def main():
         base = next(iter(runs.values()))
         for name, r in runs.items():
             per = r["wall"] / r["points"]
+            cpu = r["cpu"] / r["points"]
             print(f"  {name:<8} {per * 1e9:6.0f} ns  ({per / (base['wall'] / base['points']):.2f}x "
-                  f"the first); decode {r['decode'] / r['points'] * 1e9:.0f} ns")
+                  f"the first); CPU {cpu * 1e9:.0f} ns "
+                  f"({cpu / (base['cpu'] / base['points']):.2f}x the first); "
+                  f"decode {r['decode'] / r['points'] * 1e9:.0f} ns")
 
 
 if __name__ == "__main__":
