@@ -4,8 +4,9 @@ from _points_helpers import plane_points, write_las
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from oysterflow import pointcloud, store, tiling
+from oysterflow import pointcloud, tiling
 from oysterflow.errors import OysterflowError
+from oysterflow.tiling import store
 
 
 def sorted_rows(xyz):

@@ -3,7 +3,7 @@
 # All of this runs at parse time, and every cluster job parses the Snakefile
 # again: keep it cheap. The tile list and the per-tile digests come from
 # oysterflow.rebuild (from the tile index while it is current), the store's
-# parts from the cloud files' headers (oysterflow.store.part_names).
+# parts from the cloud files' headers (oysterflow.tiling.store.part_names).
 
 import glob
 import os
@@ -182,8 +182,9 @@ def tile_digest(tile):
 
 @cache
 def _store_parts():
-    """Part name -> (cloud file, part, parts) of the point store (oysterflow.store)."""
-    from oysterflow import pointcloud, store
+    """Part name -> (cloud file, part, parts) of the point store (oysterflow.tiling.store)."""
+    from oysterflow import pointcloud
+    from oysterflow.tiling import store
     from oysterflow.errors import OysterflowError
 
     try:

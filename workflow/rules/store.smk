@@ -1,5 +1,5 @@
 # The point store: the cloud partitioned once into plan cells, whatever the
-# outlines (oysterflow.store). One job per LAS/LAZ file, or per range of its
+# outlines (oysterflow.tiling.store). One job per LAS/LAZ file, or per range of its
 # LAZ chunks when it holds more than store.part_points points; on SLURM they
 # run side by side on different nodes. A part is rebuilt only when its cloud
 # file or the store settings change, never because outlines changed; tile

@@ -1,7 +1,7 @@
 """``oysterflow partition FILE --part K --parts N -o PART.cells``: one piece of the point store.
 
 Decodes part ``K`` of ``N`` of one LAS/LAZ file (a range of its LAZ chunks)
-and writes its points by plan cell (:func:`oysterflow.store.partition`),
+and writes its points by plan cell (:func:`oysterflow.tiling.store.partition`),
 whatever the outlines. Tile jobs read the parts by their halo bounds with
 ``oysterflow tile --points PART.cells ...``. COPC input needs no partition.
 """
@@ -13,7 +13,7 @@ import time
 
 from oysterflow.errors import OysterflowError
 from oysterflow.pointcloud import DEFAULT_CHUNK, Throttled, progress
-from oysterflow.store import DEFAULT_CELL_SIZE
+from oysterflow.tiling.store import DEFAULT_CELL_SIZE
 
 
 def add_arguments(parser):
@@ -32,7 +32,8 @@ def add_arguments(parser):
 
 
 def run(args):
-    from oysterflow import store, tiling
+    from oysterflow import tiling
+    from oysterflow.tiling import store
 
     if args.threads is not None and args.threads < 1:
         raise OysterflowError("--threads must be at least 1")

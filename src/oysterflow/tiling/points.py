@@ -1,0 +1,65 @@
+"""A tile's points, from any source: the point store, a ``.xyz`` file or the cloud."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from oysterflow.tiling.xyz import read_points
+
+
+def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",
+                     chunk_size: int = 2_000_000, router=None) -> np.ndarray:
+    """A tile's points, from a ``.xyz`` tile-points file or from the cloud itself.
+
+    Parameters
+    ----------
+    points : str or list of str
+        One ``.xyz`` file written by :func:`write_tile_points`, the ``.cells``
+        parts of a point store (:mod:`oysterflow.tiling.store`), or LAS/LAZ/COPC
+        files (paths or globs). COPC files are read by ``bounds`` only; LAS
+        and LAZ files whose header extent misses the bounds are skipped, the
+        others streamed and filtered.
+    bounds : (xmin, ymin, xmax, ymax)
+        The tile's halo bounds in the outlines' CRS, m.
+    outlines_crs, crs_mode
+        See :func:`oysterflow.pointcloud.crs_transform`.
+    router : TileRouter, optional
+        A tile's router (:func:`router_of`): only the points of its cells near
+        the outlines are kept (from a point store, tested before the stored
+        integers become coordinates).
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+    """
+    from oysterflow import pointcloud
+
+    items = [points] if isinstance(points, str | Path) else list(points)
+    if len(items) == 1 and str(items[0]).endswith(".xyz"):
+        xyz = read_points(items[0])
+        return xyz if router is None else xyz[router.route(xyz[:, 0], xyz[:, 1])[0]]
+    if items and all(str(p).endswith(".cells") for p in items):
+        from oysterflow.tiling import store
+
+        return store.read_bounds(items, bounds, outlines_crs, crs_mode, router)
+    files, transforms = pointcloud.check_cloud(items, outlines_crs, crs_mode)
+    xmin, ymin, xmax, ymax = bounds
+    parts = []
+    for f, transform in zip(files, transforms, strict=True):
+        if transform is None and (f.maxs[0] < xmin or f.mins[0] > xmax
+                                  or f.maxs[1] < ymin or f.mins[1] > ymax):
+            continue
+        if f.copc:
+            parts.append(pointcloud.read_copc_bounds(f.path, bounds, transform))
+            continue
+        for xyz in pointcloud.iter_chunks(f.path, chunk_size, transform):
+            inside = ((xyz[:, 0] >= xmin) & (xyz[:, 0] < xmax)
+                      & (xyz[:, 1] >= ymin) & (xyz[:, 1] < ymax))
+            parts.append(xyz[inside])
+    xyz = np.concatenate(parts) if parts else np.zeros((0, 3))
+    if router is not None:
+        keep, _ = router.route(xyz[:, 0], xyz[:, 1])
+        xyz = xyz[keep]
+    return xyz
