@@ -98,6 +98,18 @@ def test_reprojected_reads_equal_the_reprojected_cloud(tmp_path):
     assert np.array_equal(got, las_points([path], bounds, "EPSG:25833", "transform"))
     with pytest.raises(OysterflowError, match="CRS mismatch"):
         store.read_bounds([out], bounds, "EPSG:25833")
+    # a tile's router applies after the reprojection
+    import shapely
+    from test_tiling import outlines_of
+
+    outlines = outlines_of([shapely.Point(x0 + 1.4, y0 + 1.5).buffer(0.3)])
+    tiles = tiling.tile_index(outlines, tile_size=3.0)
+    router = tiling.router_of(tiles, 0, outlines)
+    halo = tiling.halo_bounds(tiles, 0)
+    near = sorted_rows(store.read_bounds([out], halo, "EPSG:25833", "transform", router))
+    assert 0 < len(near) < len(las_points([path], halo, "EPSG:25833", "transform"))
+    assert np.array_equal(near, sorted_rows(tiling.load_tile_points(
+        [str(path)], halo, "EPSG:25833", "transform", router=router)))
 
 
 def test_damaged_or_foreign_parts_are_refused(cloud, tmp_path):
