@@ -135,10 +135,20 @@ def _index():
         raise WorkflowError(f"config key 'outlines': {exc}") from None
 
 
+def tiles_input(wildcards):
+    """The outline file, by content (ancient); on the demo, once the checkpoint made it."""
+    if USES_DEMO:
+        checkpoints.demo.get()
+    return ancient(OUTLINES)
+
+
 def outlines_digest():
     """Digest of every tile's outlines and halo: the tile index is rebuilt when it
     changes, not when the outline file is merely saved again."""
     from oysterflow import rebuild
+
+    if USES_DEMO and not os.path.exists(OUTLINES):
+        return "demo not generated yet"  # the job is made again after the checkpoint
 
     return rebuild.settings_digest(tile_table())
 

@@ -19,13 +19,13 @@
 rule tiles:
     input:
         # by content (params.content), not by modification time
-        ancient(OUTLINES),
+        tiles_input,
     output:
         TILE_INDEX,
     params:
         tile_size=config["tile_size"],
         outline_options=outline_options(),
-        content=outlines_digest(),
+        content=lambda wildcards: outlines_digest(),
     log:
         "logs/tiles.log",
     threads: 1
