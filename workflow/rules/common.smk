@@ -288,7 +288,8 @@ def plot_options(wildcards, input):
         opts += ["--tiles", input.tiles]
     if "evaluation" in input.keys():
         opts += ["--evaluation", os.path.dirname(input.evaluation)]
-    return shlex.join(opts) + (" " + outline_options() if "outlines" in input.keys() else "")
+    layer = outline_options() if "outlines" in input.keys() else ""
+    return " ".join(part for part in (shlex.join(opts), layer) if part)
 
 
 def final_outputs():
