@@ -280,6 +280,12 @@ def plot_inputs(wildcards):
     return inputs
 
 
+def figure_caption(wildcards):
+    """A figure's report caption (report(caption=...) takes no wildcards)."""
+    with open(os.path.join(workflow.basedir, "workflow", "report", f"{wildcards.figure}.rst")) as f:
+        return f.read()
+
+
 def plot_options(wildcards, input):
     opts = []
     if "outlines" in input.keys():

@@ -94,12 +94,14 @@ rule plots:
     output:
         report(
             f"{PLOTS_DIR}/{{figure}}.png",
-            caption="../report/{figure}.rst",
+            # the figure's own caption, workflow/report/<figure>.rst (params.caption)
+            caption="../report/figure.rst",
             category="Figures",
         ),
     params:
         out_dir=lambda wildcards, output: os.path.dirname(output[0]),
         options=plot_options,
+        caption=figure_caption,
     log:
         "logs/plots/{figure}.log",
     threads: 1
