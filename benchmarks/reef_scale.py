@@ -16,9 +16,9 @@ in one run:
 * a rebuild after appending 10 outlines to the outline file: its time as a
   share of the full run, the jobs it ran, and whether any read the raw cloud.
 
-``--sparse`` builds instead the sparse reef of issue 11 (1000 shells at about
-2 shells/m², 60 points/cm²). The reefs are generated once into ``--work-dir``
-(both cores: one process per LAZ file) and reused.
+``--sparse`` also builds a sparse reef, 1000 shells at 2 shells/m² and 60
+points/cm² (about 300 M points on 500 m²). The reefs are generated once into
+``--work-dir`` (both cores: one process per LAZ file) and reused.
 
 Run: ``.venv/bin/python benchmarks/reef_scale.py --scales 64 16 4 [--work-dir DIR]``
 """
@@ -302,7 +302,8 @@ def main():
     parser.add_argument("--scales", type=int, nargs="*", default=[64, 16, 4],
                         help="reef shares to run, as 1/N of the Stetten reef (default: 64 16 4)")
     parser.add_argument("--sparse", action="store_true",
-                        help="also the sparse reef: 1000 shells at 2 shells/m², 60 points/cm²")
+                        help="also a sparse reef: 1000 shells at 2 shells/m², 60 points/cm² "
+                        "(about 300 M points)")
     parser.add_argument("--work-dir", type=Path, default=Path("/tmp/oysterflow-reef-scale"))
     parser.add_argument("--keep", action="store_true", help="keep the run folders")
     args = parser.parse_args()
