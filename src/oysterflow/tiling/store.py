@@ -48,7 +48,7 @@ from oysterflow.errors import OysterflowError
 
 MAGIC = b"OYSTCEL1"
 DEFAULT_CELL_SIZE = 0.5  # m; a 3 m tile's halo reads about 1.3x its own points
-DEFAULT_PART_POINTS = 20_000_000  # points per partition job: about 0.8 GB of peak memory
+DEFAULT_PART_POINTS = 20_000_000  # points per partition job: about 1 GB of peak memory
 CELL_TABLE = np.dtype([("cx", "<i8"), ("cy", "<i8"), ("count", "<i8"), ("offset", "<i8"),
                        ("nbytes", "<i8"), ("base", "<i4", 3), ("width", "u1", 3),
                        ("pad", "u1", 5)])
