@@ -21,6 +21,7 @@ report: "workflow/report/workflow.rst"
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/data.smk"
+include: "workflow/rules/store.smk"
 include: "workflow/rules/tiles.smk"
 include: "workflow/rules/reef.smk"
 
