@@ -30,7 +30,7 @@ TABLES = ["shells.parquet", "reef_summary.csv", "carbonate.csv", "evaluation/tab
           "evaluation/buffers.csv", "evaluation/per_shell.parquet"]
 EXPECTED_RULES = {"demo", "tiles", "partition", "tile", "merge", "evaluate", "carbonate",
                   "plots", "all"}
-N_FIGURES = 8  # one plots job each
+N_FIGURES = 10  # one plots job each (9 figures + the buffer accuracy of the evaluation)
 
 _RUNS: dict[str, Path] = {}
 
