@@ -4,7 +4,7 @@ Implements steps 1-5 of Djuricic et al. (2016), section 2.3:
 
 1. the outline is resampled to at most 100 points at close-to-even spacing
    (Discussion) and triangulated by a constrained Delaunay triangulation with
-   the outline segments as constraints;
+   the outline segments as constraints (the CDT library);
 2. the Voronoi vertices (triangle circumcentres) inside the outline, joined
    where their triangles share an edge, form a tree (the medial axis);
 3. the longest path of that tree is the raw central line; the tree is swept
@@ -37,8 +37,8 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
+import pythoncdt as cdt
 import shapely
-from triangle.core import triang
 
 RULES = np.array(["end", "junction", "fit"], dtype=object)
 
@@ -280,7 +280,17 @@ def _even_positions(seg, first, count, n_points):
 
 def triangulate(rings):
     """Constrained Delaunay triangulation of each ring (outline segments as
-    constraints), with Shewchuk's Triangle.
+    constraints), with the CDT library (``pythoncdt``, MPL-2.0).
+
+    The triangles inside a ring are told from those outside it without
+    CDT's own flood fill, which costs about as much as the triangulation
+    itself: a triangle of a simple polygon's vertices lies inside it exactly
+    when its corners, taken in ring order, turn the way the ring turns (its
+    sides cut the ring into pieces that keep their order), and one beside a
+    concavity turns the other way; one with a corner of CDT's enclosing
+    super-triangle is outside. A ring that crosses itself (a narrow neck
+    after resampling) gains a vertex at each crossing, and there CDT's flood
+    fill decides.
 
     Returns
     -------
@@ -293,43 +303,101 @@ def triangulate(rings):
         reductions.
     """
     n = rings.shape[1]
-    segments = np.c_[np.arange(n), (np.arange(n) + 1) % n]
-    points, tris, nbrs, shell = [], [], [], []
-    for i, ring in enumerate(rings):
-        # Triangle's own entry point, without the dict translation of
-        # triangle.triangulate. 'p': triangulate the outline as a constrained
-        # PSLG and discard the triangles outside it; 'n': return neighbours;
-        # 'P', 'B': no segments or boundary markers (unused); 'Q': quiet;
-        # 'z': zero-based indices. The vertices are returned, as a ring that
-        # crosses itself gains one at each crossing.
-        res, _ = triang({"pointlist": ring, "segmentlist": segments}, "QzpnPB")
-        t = res.get("trianglelist")
-        if t is not None and len(t):
-            points.append(res["pointlist"])
-            tris.append(t)
-            nbrs.append(res["neighborlist"])
+    edges = np.c_[np.arange(n), (np.arange(n) + 1) % n].astype(np.uintc)
+    span = np.ptp(rings, axis=1).max(axis=1)
+    # CDT loops forever or crashes on coordinates its super-triangle cannot hold
+    usable = np.isfinite(span) & (span > 0) & (span < 1e100)
+    points, tris, shell, simple = [], [], [], []
+    for i in np.flatnonzero(usable).tolist():
+        res = _triangulate_ring(rings[i], edges)
+        if res is not None:
+            points.append(res[0])
+            tris.append(res[1])
+            simple.append(res[2])
             shell.append(i)
-    if not tris:
+    return _assemble(points, tris, np.array(shell, dtype=np.int64), np.array(simple, dtype=bool),
+                     rings)
+
+
+def _triangulate_ring(ring, edges):
+    """CDT of one ring: its points, CDT's triangle table, and whether that
+    table still holds the triangles outside the ring (see
+    :func:`triangulate`); None if CDT cannot triangulate it."""
+    t = _cdt(ring, edges)
+    if t is not None and t.vertices_count() == len(ring) + 3:
+        return ring, t.triangles_array(), True
+    if t is None:
+        # a point repeated (a ring touching itself): merged, its edges kept
+        ring, index = np.unique(ring, axis=0, return_inverse=True)
+        edges = index.reshape(-1)[edges]
+        t = _cdt(ring, edges[edges[:, 0] != edges[:, 1]].astype(np.uintc))
+        if t is None:
+            return None
+    t.erase_outer_triangles_and_holes()
+    v = t.vertices_array()
+    return np.c_[v["x"], v["y"]], t.triangles_array(), False
+
+
+def _cdt(ring, edges):
+    """CDT's triangulation of the points ``ring`` with the constraint
+    ``edges``, crossings split; None where CDT refuses them (repeated
+    points)."""
+    t = cdt.Triangulation(cdt.VertexInsertionOrder.AUTO,
+                          cdt.IntersectingConstraintEdges.TRY_RESOLVE, 0.0)
+    try:
+        t.insert_vertices(ring)
+        t.insert_edges(edges)
+    except RuntimeError:
+        return None
+    return t
+
+
+def _assemble(points, tris, shell, simple, rings):
+    """The triangles inside each ring, from CDT's output, with global indices
+    (see :func:`triangulate`)."""
+    n_all = np.array([len(t) for t in tris], dtype=np.int64)
+    if not n_all.sum():
         empty = np.zeros((0, 3), dtype=np.int64)
         none = np.zeros(0, dtype=np.int64)
         return {"points": np.zeros((0, 2)), "triangles": empty, "neighbors": empty,
                 "shell": none, "degree": none, "start": none, "group": none}
-    # local indices of each shell's triangulation -> global ones
-    n_tri = np.array([len(t) for t in tris])
-    v_off = np.repeat(np.cumsum([0] + [len(v) for v in points[:-1]]), n_tri)[:, None]
-    start = np.cumsum(np.r_[0, n_tri[:-1]])
-    t_off = np.repeat(start, n_tri)[:, None]
-    neighbors = np.concatenate(nbrs)
-    neighbors = np.where(neighbors >= 0, neighbors + t_off, -1)
+    table = np.concatenate(tris)
+    # CDT's triangles turn anticlockwise: a simple ring's triangle is inside
+    # when its corners come in ring order (cyclically increasing) on an
+    # anticlockwise ring, in reverse order on a clockwise one
+    p, q, r = table["vertices"].T.copy()
+    increasing = (p < q).view(np.uint8) + (q < r).view(np.uint8) + (r < p).view(np.uint8) == 2
+    anticlockwise = _ring_turn(rings[shell]) > 0
+    on_simple = np.repeat(simple, n_all)
+    keep = ~on_simple | ((increasing == np.repeat(anticlockwise, n_all))
+                         & (p >= 3) & (q >= 3) & (r >= 3))
+    kept = np.flatnonzero(keep)
+    tri_shell = np.repeat(np.arange(len(tris)), n_all).take(kept)
+    # the super-triangle's vertices come first in a table that still holds them
+    v_off = np.cumsum([0] + [len(v) for v in points[:-1]], dtype=np.int64) - 3 * simple
+    t_off = (np.cumsum(n_all) - n_all).take(tri_shell)
+    neighbors = table["neighbors"].take(kept, axis=0).astype(np.int64)
+    neighbors = np.where(neighbors == cdt.NO_NEIGHBOR, -1, neighbors + t_off[:, None])
+    new_index = np.full(len(table) + 1, -1)
+    new_index[kept] = np.arange(len(kept))
+    neighbors = new_index.take(neighbors)
+    new_shell = np.r_[True, tri_shell[1:] != tri_shell[:-1]]
     return {
         "points": np.concatenate(points),
-        "triangles": np.concatenate(tris) + v_off,
+        "triangles": table["vertices"].take(kept, axis=0).astype(np.int64)
+        + v_off.take(tri_shell)[:, None],
         "neighbors": neighbors,
-        "shell": np.repeat(shell, n_tri),
+        "shell": shell.take(tri_shell),
         "degree": _degree(neighbors),
-        "start": start,
-        "group": np.repeat(np.arange(len(n_tri)), n_tri),
+        "start": np.flatnonzero(new_shell),
+        "group": np.cumsum(new_shell) - 1,
     }
+
+
+def _ring_turn(rings):
+    """Sign of each ring's area (S,): +1 anticlockwise, -1 clockwise."""
+    x, y = rings[..., 0], rings[..., 1]
+    return np.sign((x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y).sum(axis=1))
 
 
 def voronoi_vertices(tri, outlines):
