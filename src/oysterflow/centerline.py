@@ -147,8 +147,10 @@ def centerlines(polygons, params: Params | None = None, batch_size=1500, progres
     dict of str -> ndarray
         ``status``, ``length_2d`` (m), ``area`` (m²), ``max_width`` (m),
         ``hinge_width``, ``distal_width`` (m), ``n_branches``,
-        ``hinge_rule``, ``distal_rule`` and ``geometry`` (LineString,
-        hinge -> distal, None where failed).
+        ``hinge_rule``, ``distal_rule``, ``line_corrected`` (the smoothed
+        curve left the outline and was corrected, :func:`keep_inside`) and
+        ``geometry`` (LineString, hinge -> distal, inside the outline with
+        both ends on it; None where failed).
     """
     params = Params(**kw) if params is None else Params(**{**params.__dict__, **kw})
     polygons = np.asarray(polygons, dtype=object).reshape(-1)
@@ -163,6 +165,7 @@ def centerlines(polygons, params: Params | None = None, batch_size=1500, progres
         "n_branches": np.zeros(n, dtype=np.int64),
         "hinge_rule": np.full(n, "", dtype=object),
         "distal_rule": np.full(n, "", dtype=object),
+        "line_corrected": np.zeros(n, dtype=bool),
         "geometry": np.full(n, None, dtype=object),
     }
     todo = np.flatnonzero(~shapely.is_missing(polygons) & ~shapely.is_empty(polygons))
@@ -198,15 +201,15 @@ def _batch(polygons, p: Params):
     Pr, Rr, Dr = _reverse(n_nodes, P, R, D)
     ext_b = extend_end(Pr, Rr, Dr, _arclength(Pr), n_nodes, margin, source, p)
     raw = _extended_path(P, n_nodes, ext_a, ext_b)
-    line = smooth(raw, p)
-    inside = _inside(line[:, 1:-1], local)
-    if not inside.all():  # a Bezier that leaves the outline: keep the path itself
-        line[~inside] = _resample_path(raw[~inside], p.n_out)
+    outlines = _exteriors(polygons)
+    line, corrected, left = keep_inside(smooth(raw, p), raw, origin, outlines, ok, p)
     line = np.where(hinge_first[:, None, None], line, line[:, ::-1])
     rule_a, rule_b = RULES[ext_a["rule"]], RULES[ext_b["rule"]]
     world = line + origin[:, None, :]
     geometry = shapely.linestrings(world.reshape(-1, 2),
                                    indices=np.repeat(np.arange(len(world)), world.shape[1]))
+    geometry[left] = [_clip_inside(g, o) for g, o in zip(geometry[left], outlines[left],
+                                                         strict=True)]
     status = np.where(ok, "ok", "failed:no_central_line").astype(object)
     geometry[~ok] = None
     return {
@@ -218,6 +221,7 @@ def _batch(polygons, p: Params):
         "n_branches": np.bincount(tri["shell"][tri["degree"] == 1], minlength=len(polygons)),
         "hinge_rule": np.where(ok, np.where(hinge_first, rule_a, rule_b), ""),
         "distal_rule": np.where(ok, np.where(hinge_first, rule_b, rule_a), ""),
+        "line_corrected": corrected & ok,
         "geometry": geometry,
     }
 
@@ -805,19 +809,33 @@ def interp_along(cum, values, at, rows=None):
     """Values at arc lengths ``at`` along padded paths (S, K, d).
 
     ``at`` is (S, m), one row of queries per path, or, with ``rows``, a flat
-    array of queries on the paths ``rows``.
+    array of queries on the paths ``rows``. Each query is interpolated from
+    its own path's arc lengths only, so that a path's values do not depend
+    on the paths batched with it: the segment is found on all paths laid end
+    to end, then checked against the path's own arc lengths.
     """
+    if cum.shape[1] < 2:  # paths of one node: their one value
+        cum = np.pad(cum, ((0, 0), (0, 1)), mode="edge")
+        values = np.pad(values, ((0, 0), (0, 1)) + ((0, 0),) * (values.ndim - 2), mode="edge")
     S, K = cum.shape
     total = cum[:, -1]
+    rows = np.repeat(np.arange(S), np.shape(at)[1]) if rows is None else rows
+    q = np.clip(np.ravel(at), 0, total[rows])
     offset = np.cumsum(np.r_[0.0, total[:-1] + 1.0])
     axis = (cum + offset[:, None]).ravel()
-    if rows is None:
-        q = (np.clip(at, 0, total[:, None]) + offset[:, None]).ravel()
-    else:
-        q = np.clip(at, 0, total[rows]) + offset[rows]
-    flat = values.reshape(S * K, -1)
-    cols = [np.interp(q, axis, flat[:, j]) for j in range(flat.shape[1])]
-    return np.stack(cols, axis=-1).reshape(np.shape(at) + (flat.shape[1],))
+    k = np.clip(axis.searchsorted(q + offset[rows], side="right") - 1 - K * rows, 0, K - 2)
+    flat = cum.ravel()
+    base = K * rows
+    # rounding in the laid-out axis can put a query one segment off
+    k = np.where(q < flat.take(base + k), np.maximum(k - 1, 0), k)
+    k = np.where(q >= flat.take(base + k + 1), np.minimum(k + 1, K - 2), k)
+    lo, hi = flat.take(base + k), flat.take(base + k + 1)
+    step = hi - lo
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(step > 0, (q - lo) / step, 0.0)
+    v = values.reshape(S * K, -1)
+    out = v[base + k] + frac[:, None] * (v[base + k + 1] - v[base + k])
+    return out.reshape(np.shape(at) + (v.shape[1],))
 
 
 def extend_end(P, R, D, cum, n_nodes, margin, source, p: Params):
@@ -964,6 +982,20 @@ def _refine_hits(origin, direction, t, k, source):
         a.append(np.where(pad, np.nan, vertex.take(seg) - shift))
         b.append(vertex.take(seg + 1) - shift)
     t_input, _ = _ray_hits(origin, direction, (a[0], a[1], b[0] - a[0], b[1] - a[1]))
+    missed = np.flatnonzero(t_input <= 0)
+    if len(missed):
+        # the input runs beyond those two points (a thin tip the resampled
+        # ring cuts across): the ray is cast against the whole input ring
+        j = np.arange(count[missed].max())[None, :]
+        seg = first[missed, None] + np.minimum(j, count[missed, None] - 1)
+        pad = j >= count[missed, None]
+        a, b = [], []
+        for axis in (0, 1):
+            vertex, shift = source["vertices"][axis], source["origin"][missed, axis, None]
+            a.append(np.where(pad, np.nan, vertex.take(seg) - shift))
+            b.append(vertex.take(seg + 1) - shift)
+        t_input[missed], _ = _ray_hits(origin[missed], direction[missed],
+                                       (a[0], a[1], b[0] - a[0], b[1] - a[1]))
     return np.where(t_input > 0, t_input, t)
 
 
@@ -1010,9 +1042,132 @@ def smooth(path, p: Params, n_in=64):
     return _bezier_operator(n_in, p.n_out) @ samples
 
 
-def _inside(points, outlines):
-    """Whether all points (S, m, 2) of each shell lie inside its outline."""
-    return shapely.contains_xy(outlines[:, None], points[..., 0], points[..., 1]).all(axis=1)
+def _exteriors(polygons):
+    """The polygons without their holes: the method reads the exterior ring only."""
+    if shapely.get_num_interior_rings(polygons).any():
+        polygons = shapely.polygons(shapely.get_exterior_ring(polygons))
+    return polygons
+
+
+END_TRIM = 1e-6  # share of an end segment left out of the containment test
+
+
+def _contained(world, outlines):
+    """Whether each line (S, m, 2) lies inside its outline. The ends lie on
+    the outline, where rounding puts them either side of it: the test leaves
+    out the last millionth of each end segment."""
+    trimmed = world.copy()
+    trimmed[:, 0] += END_TRIM * (world[:, 1] - world[:, 0])
+    trimmed[:, -1] += END_TRIM * (world[:, -2] - world[:, -1])
+    S, m = world.shape[:2]
+    lines = shapely.linestrings(trimmed.reshape(-1, 2), indices=np.repeat(np.arange(S), m))
+    return shapely.contains(outlines, lines)
+
+
+def _outside_vertices(world, outlines):
+    """Vertices (S, m) outside their outline or at an end of a segment that
+    leaves it."""
+    S, m = world.shape[:2]
+    a, b = world[:, :-1], world[:, 1:]
+    segments = np.stack([a + END_TRIM * (b - a), b + END_TRIM * (a - b)], axis=2)
+    pieces = shapely.linestrings(segments.reshape(-1, 2),
+                                 indices=np.repeat(np.arange(S * (m - 1)), 2))
+    leaves = ~shapely.contains(np.repeat(outlines, m - 1), pieces).reshape(S, m - 1)
+    bad = np.zeros((S, m), dtype=bool)
+    bad[:, :-1] |= leaves
+    bad[:, 1:] |= leaves
+    return bad
+
+
+def keep_inside(line, raw, origin, outlines, ok, p: Params, reaches=(2, 5, 12, None)):
+    """Make each smoothed line lie inside its outline, ends on it.
+
+    The least-squares Bézier curve of a path that runs close to a straight
+    edge of the outline (a D shape whose straight edge meets a rounded tip at
+    a shallow angle) can cross that edge. Where it leaves the outline, the
+    curve is blended into the extended path it smooths over ``reach``
+    output vertices around each vertex that leaves (weight 1 there, falling
+    to 0 over as many again), with a wider reach each round and the whole
+    path last. The path's ends are the curve's, so the ends stay on the
+    outline.
+
+    Returns
+    -------
+    line : ndarray, shape (S, n_out, 2)
+        Local coordinates, the corrected rows replaced.
+    corrected : ndarray of bool, shape (S,)
+        Rows whose smoothed curve left its outline.
+    left : ndarray of int
+        Rows whose line still leaves the outline (the path itself does, where
+        the resampled outline cuts across a tip thinner than its chords): for
+        :func:`_clip_inside`.
+    """
+    none = np.zeros(0, dtype=np.int64)
+    rows = np.flatnonzero(ok)
+    if len(rows):
+        shapely.prepare(outlines[rows])
+        rows = rows[~_contained(line[rows] + origin[rows, None], outlines[rows])]
+    corrected = np.zeros(len(line), dtype=bool)
+    corrected[rows] = True
+    if not len(rows):
+        return line, corrected, none
+    curve, path = line[rows], _resample_path(raw[rows], p.n_out)
+    bad = np.zeros(curve.shape[:2], dtype=bool)
+    line = line.copy()
+    todo = np.arange(len(rows))
+    k = np.arange(curve.shape[1])
+    for reach in reaches:
+        world = line[rows[todo]] + origin[rows[todo], None]
+        bad[todo] |= _outside_vertices(world, outlines[rows[todo]])
+        if reach is None:
+            weight = np.ones((len(todo), len(k)))
+        else:
+            gap = np.where(bad[todo][:, None, :], np.abs(k[:, None] - k[None, :]), len(k)).min(2)
+            weight = np.clip(2 - gap / reach, 0, 1)
+        line[rows[todo]] = curve[todo] + weight[..., None] * (path[todo] - curve[todo])
+        world = line[rows[todo]] + origin[rows[todo], None]
+        todo = todo[~_contained(world, outlines[rows[todo]])]
+        if not len(todo):
+            break
+    return line, corrected, rows[todo]
+
+
+def _clip_inside(line, outline):
+    """``line`` with each stretch outside ``outline`` replaced by the shorter
+    way along the outline between where it leaves and where it comes back,
+    and cut where it leaves for good: the line then lies on or inside the
+    outline, its ends on it."""
+    from shapely.ops import substring
+
+    ring = outline.exterior
+    outside = shapely.get_parts(shapely.difference(line, outline))
+    spans = sorted(sorted((line.project(shapely.get_point(g, 0)),
+                           line.project(shapely.get_point(g, -1)))) for g in outside)
+    total, perimeter = line.length, ring.length
+    pieces, at = [], 0.0
+    for lo, hi in spans:
+        if lo <= at:  # leaves from the start (or overlaps the last stretch)
+            at = max(at, hi)
+            continue
+        pieces.append(substring(line, at, lo))
+        if hi >= total:
+            at = None
+            break
+        a, b = ring.project(line.interpolate(lo)), ring.project(line.interpolate(hi))
+        forward = substring(ring, a, b) if a <= b else shapely.LineString(np.r_[
+            shapely.get_coordinates(substring(ring, a, perimeter)),
+            shapely.get_coordinates(substring(ring, 0, b))])
+        backward = substring(ring, b, a) if b <= a else shapely.LineString(np.r_[
+            shapely.get_coordinates(substring(ring, b, perimeter)),
+            shapely.get_coordinates(substring(ring, 0, a))])
+        way = forward if forward.length <= backward.length else shapely.reverse(backward)
+        pieces.append(way)
+        at = hi
+    if at is not None:
+        pieces.append(substring(line, at, total))
+    xy = np.concatenate([shapely.get_coordinates(g) for g in pieces])
+    keep = np.r_[True, np.any(np.diff(xy, axis=0) != 0, axis=1)]
+    return shapely.LineString(xy[keep])
 
 
 def _orient(cum, R, n_nodes, p: Params):

@@ -57,7 +57,10 @@ def centerline_table(outlines, params, progress=None):
                          progress=progress)
     status = np.where(outlines.ok, result.pop("status"), outlines.status)
     geometry = result.pop("geometry")
-    columns = {"shell_id": outlines.ids, "status": status, "flags": outlines.flags}
+    flags = np.array([",".join(filter(None, (f, "line_corrected" if c else "")))
+                      for f, c in zip(outlines.flags, result["line_corrected"], strict=True)],
+                     dtype=object)
+    columns = {"shell_id": outlines.ids, "status": status, "flags": flags}
     columns.update(result)
     columns.update(outlines.attributes)
     return columns, geometry
