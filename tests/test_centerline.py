@@ -255,3 +255,29 @@ def test_degenerate_rings_are_triangulated_or_skipped(ring, n_triangles):
 
     tri = triangulate(np.array(ring, dtype=float)[None])
     assert len(tri["triangles"]) == n_triangles
+
+
+def test_results_do_not_depend_on_the_thread_count(reef):
+    shells, out = reef
+    for threads in (2, 3):
+        again = centerlines(shells["outline"], batch_size=150, threads=threads)
+        one = centerlines(shells["outline"], batch_size=150, threads=1)
+        for key in ("length_2d", "max_width", "hinge_width", "distal_width"):
+            assert np.array_equal(again[key], one[key])
+        assert all(shapely.equals_exact(a, b, 0) for a, b in zip(again["geometry"], one["geometry"],
+                                                                 strict=True))
+    # and batches of 150 give the lines of one batch of 600, to rounding
+    assert np.allclose(one["length_2d"], out["length_2d"], rtol=1e-12, atol=0)
+
+
+def test_the_command_runs_on_threads_and_refuses_zero(tmp_path):
+    from oysterflow.cli import main
+    from oysterflow.outlines import write_vector
+
+    shells = synth.reef(40, seed=2)
+    write_vector(tmp_path / "o.gpkg", shells["outline"], {"shell_id": shells["shell_id"]},
+                 crs="EPSG:25833")
+    assert main(["centerlines", str(tmp_path / "o.gpkg"), "-o", str(tmp_path / "a.parquet"),
+                 "--threads", "2", "-q"]) == 0
+    assert main(["centerlines", str(tmp_path / "o.gpkg"), "-o", str(tmp_path / "b.parquet"),
+                 "--threads", "0", "-q"]) != 0

@@ -34,6 +34,7 @@ Examples
 from __future__ import annotations
 
 import functools
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,7 +125,8 @@ class Params:
 
 
 
-def centerlines(polygons, params: Params | None = None, batch_size=1500, progress=None, **kw):
+def centerlines(polygons, params: Params | None = None, batch_size=1000, progress=None,
+                threads=1, **kw):
     """Central lines of many outlines.
 
     Parameters
@@ -136,11 +138,14 @@ def centerlines(polygons, params: Params | None = None, batch_size=1500, progres
         Thresholds; keyword arguments override single fields.
     batch_size : int
         Shells per vectorised batch: larger batches share the fixed cost of
-        each step of the tree sweeps, smaller ones keep temporaries small
-        (1500 is the fastest first call in a fresh process, as a command
-        makes it: 2.8 s against 2.95 s at 2500 for 10,284 outlines).
+        each step of the tree sweeps, smaller ones keep temporaries small and
+        spread over the threads.
     progress : callable(done, total), optional
         Called after each batch.
+    threads : int
+        Batches run side by side on this many threads: the triangulation and
+        most of numpy's and shapely's work release the GIL. The results do
+        not depend on it.
 
     Returns
     -------
@@ -169,12 +174,17 @@ def centerlines(polygons, params: Params | None = None, batch_size=1500, progres
         "geometry": np.full(n, None, dtype=object),
     }
     todo = np.flatnonzero(~shapely.is_missing(polygons) & ~shapely.is_empty(polygons))
-    for start in range(0, len(todo), batch_size):
-        idx = todo[start : start + batch_size]
-        for key, values in _batch(polygons[idx], params).items():
-            out[key][idx] = values
-        if progress is not None:
-            progress(min(start + batch_size, len(todo)), len(todo))
+    batches = [todo[start : start + batch_size] for start in range(0, len(todo), batch_size)]
+    with ThreadPoolExecutor(max(1, min(threads, len(batches)))) as pool:
+        # the batches do not depend on the thread count: nor do the results
+        done = 0
+        for idx, result in zip(batches, pool.map(lambda i: _batch(polygons[i], params),
+                                                 batches), strict=True):
+            for key, values in result.items():
+                out[key][idx] = values
+            done += len(idx)
+            if progress is not None:
+                progress(done, len(todo))
     return out
 
 

@@ -14,6 +14,9 @@ def add_arguments(parser):
     parser.add_argument("--keep", nargs="*", default=[], metavar="FIELD",
                         help="outline fields to carry into the output")
     add_centerline_arguments(parser)
+    parser.add_argument("--threads", type=int, default=None,
+                        help="batches of shells run side by side on this many threads; the "
+                        "results do not depend on it (default: the CPUs this process may use)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
 
 
@@ -47,14 +50,14 @@ def centerline_params(args):
         raise OysterflowError(str(exc)) from None
 
 
-def centerline_table(outlines, params, progress=None):
+def centerline_table(outlines, params, progress=None, threads=1):
     """The 2D central line table of validated outlines, one row per outline."""
     import numpy as np
 
     from oysterflow.centerline import centerlines
 
     result = centerlines(np.where(outlines.ok, outlines.polygons, None), params,
-                         progress=progress)
+                         progress=progress, threads=threads)
     status = np.where(outlines.ok, result.pop("status"), outlines.status)
     geometry = result.pop("geometry")
     flags = np.array([",".join(filter(None, (f, "line_corrected" if c else "")))
@@ -68,10 +71,15 @@ def centerline_table(outlines, params, progress=None):
 
 def run(args):
     from oysterflow import geoparquet
+    from oysterflow.errors import OysterflowError
     from oysterflow.outlines import read_outlines
+    from oysterflow.tiling import available_cpus
 
     started = time.perf_counter()
     params = centerline_params(args)
+    if args.threads is not None and args.threads < 1:
+        raise OysterflowError("--threads must be at least 1")
+    threads = args.threads or available_cpus()
     outlines = read_outlines(args.outlines, layer=args.layer, id_field=args.id_field,
                              keep_fields=args.keep)
     if outlines.crs is None and not args.quiet:
@@ -81,7 +89,7 @@ def run(args):
     if not args.quiet and len(outlines) > 5000:
         def progress(done, total):
             print(f"centerlines: {done}/{total} shells", file=sys.stderr)
-    columns, geometry = centerline_table(outlines, params, progress)
+    columns, geometry = centerline_table(outlines, params, progress, threads)
     geoparquet.write(args.output, columns, geometry, crs=outlines.crs)
     if not args.quiet:
         n_ok = int((columns["status"] == "ok").sum())
