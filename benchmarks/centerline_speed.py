@@ -2,15 +2,21 @@
 
 Prints, in one run on the same generated outlines:
 
-- ms per shell of :func:`oysterflow.centerline.centerlines` (in process, one core);
+- ms per shell of :func:`oysterflow.centerline.centerlines` (in process, one thread);
 - the wall time of ``oysterflow centerlines`` from a GeoPackage to GeoParquet for
-  the Stetten count of 10,284 outlines, start-up included, next to a bare
-  ``python -c pass`` and the import time of the command;
+  the Stetten count of 10,284 outlines, start-up included, on one thread and on
+  ``--threads`` threads (runs alternated, best of ``--repeat``), and the ratio;
 - where pygeoops is installed (``pip install .[bench]``), ms per shell of
-  ``pygeoops.centerline(extend=True, simplifytolerance=0)`` on a sample of the same
-  shells, and the speed ratio.
+  ``pygeoops.centerline(extend=True, simplifytolerance=0)`` in process on a
+  sample of the same shells, and how many times longer that is than the
+  command's whole process per shell.
 
-Usage: ``python benchmarks/centerline_speed.py [--n 10000] [--sample 300]``
+``--mix reef`` draws the reef mix of :func:`oysterflow.synth.random_shell_params`
+(point-picked and freehand outlines, wide curved shells); ``--mix simple`` draws
+shells of 100-150 vertices, as hand-picked outlines of simple shapes come.
+
+Usage: ``python benchmarks/centerline_speed.py [--mix reef|simple] [--n 10284]
+[--sample 300] [--threads 2] [--repeat 3]``
 """
 
 from __future__ import annotations
@@ -32,10 +38,14 @@ from oysterflow.outlines import write_vector
 STETTEN_COUNT = 10_284
 
 
-def outlines(n, seed=0):
-    """``n`` shells of the reef mix laid on a grid (no overlap test needed)."""
+def outlines(n, seed=0, mix="reef"):
+    """``n`` shells of the reef mix (or of 100-150 vertices each, ``mix="simple"``)
+    laid on a grid (no overlap test needed)."""
     rng = np.random.default_rng(seed)
     p = synth.random_shell_params(rng, n)
+    if mix == "simple":
+        p["n_vertices"] = rng.integers(100, 151, n)
+        p["jitter"] = np.zeros(n)
     side = int(np.ceil(np.sqrt(n)))
     return np.array([
         synth.shell(p["length"][i], p["width"][i], hinge_width=p["hinge_width"][i],
@@ -47,48 +57,48 @@ def outlines(n, seed=0):
     ], dtype=object)
 
 
-def best_of(fn, repeat=3):
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
-
-
-def wall(cmd, repeat=3):
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-    return best_of(lambda: subprocess.run(cmd, check=True, env=env, capture_output=True), repeat)
+def timed(fn):
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--n", type=int, default=10_000, help="outlines for the in-process timing")
+    ap.add_argument("--mix", choices=["reef", "simple"], default="reef")
+    ap.add_argument("--n", type=int, default=STETTEN_COUNT, help="outlines")
     ap.add_argument("--sample", type=int, default=300, help="outlines timed with pygeoops")
+    ap.add_argument("--threads", type=int, default=2, help="threads of the second command run")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each timing (best kept)")
     args = ap.parse_args()
 
-    shells = outlines(max(args.n, STETTEN_COUNT))
+    shells = outlines(args.n, mix=args.mix)
     vertices = np.mean([len(s.exterior.coords) for s in shells])
-    print(f"{len(shells)} generated outlines, {vertices:.0f} vertices on average")
+    print(f"{len(shells)} generated outlines ({args.mix} mix), {vertices:.0f} vertices on average")
 
     centerlines(shells[:200])  # warm caches
-    t = best_of(lambda: centerlines(shells[: args.n]))
-    ours = t / args.n * 1e3
-    print(f"oysterflow.centerline: {ours:.3f} ms per shell ({args.n} shells, in process)")
+    ours = min(timed(lambda: centerlines(shells)) for _ in range(args.repeat)) / len(shells)
+    print(f"oysterflow.centerline: {ours * 1e3:.3f} ms per shell (in process, one thread)")
 
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    walls = {1: [], args.threads: []}
     with tempfile.TemporaryDirectory() as tmp:
-        gpkg = Path(tmp) / "stetten.gpkg"
-        write_vector(gpkg, shells[:STETTEN_COUNT],
-                     {"shell_id": np.arange(1, STETTEN_COUNT + 1)}, crs="EPSG:25833")
-        python = wall([sys.executable, "-c", "pass"])
-        imports = wall([sys.executable, "-c", "import oysterflow.cli.centerlines, "
-                        "oysterflow.centerline, oysterflow.outlines, oysterflow.geoparquet"])
-        e2e = wall([sys.executable, "-m", "oysterflow", "centerlines", str(gpkg), "-o",
-                    str(Path(tmp) / "lines.parquet"), "-q"])
-    print(f"bare python start-up: {python:.2f} s; python + oysterflow imports: {imports:.2f} s")
-    print(f"oysterflow centerlines, {STETTEN_COUNT} outlines, GeoPackage -> GeoParquet: "
-          f"{e2e:.2f} s wall ({e2e / STETTEN_COUNT * 1e3:.3f} ms per shell end to end, "
-          f"{(e2e - imports) / STETTEN_COUNT * 1e3:.3f} ms per shell after start-up)")
+        gpkg = Path(tmp) / "outlines.gpkg"
+        write_vector(gpkg, shells, {"shell_id": np.arange(1, len(shells) + 1)}, crs="EPSG:25833")
+        for _ in range(args.repeat):
+            for threads in walls:  # alternated: the machine's speed drifts
+                cmd = [sys.executable, "-m", "oysterflow", "centerlines", str(gpkg), "-o",
+                       str(Path(tmp) / "lines.parquet"), "-q", "--threads", str(threads)]
+                walls[threads].append(timed(lambda c=cmd: subprocess.run(
+                    c, check=True, env=env, capture_output=True)))
+    best = {k: min(v) for k, v in walls.items()}
+    for threads, wall in best.items():
+        print(f"oysterflow centerlines --threads {threads}, GeoPackage -> GeoParquet: "
+              f"{wall:.2f} s wall, {wall / len(shells) * 1e3:.3f} ms per shell, start-up, "
+              f"reading and writing included (runs: "
+              + ", ".join(f"{w:.2f}" for w in walls[threads]) + ")")
+    print(f"threads: --threads {args.threads} is {best[1] / best[args.threads]:.2f}x faster "
+          "than --threads 1")
 
     try:
         import pygeoops
@@ -96,12 +106,14 @@ def main():
         print("pygeoops not installed (pip install '.[bench]'): no ratio")
         return
     sample = shells[: args.sample]
-    t_pg = best_of(lambda: [pygeoops.centerline(s, extend=True, simplifytolerance=0)
-                            for s in sample], repeat=1)
-    theirs = t_pg / len(sample) * 1e3
-    print(f"pygeoops.centerline(extend=True, simplifytolerance=0): {theirs:.2f} ms per shell "
-          f"({len(sample)} shells)")
-    print(f"ratio: oysterflow is {theirs / ours:.0f}x faster than pygeoops")
+    theirs = timed(lambda: [pygeoops.centerline(s, extend=True, simplifytolerance=0)
+                            for s in sample]) / len(sample)
+    print(f"pygeoops.centerline(extend=True, simplifytolerance=0): {theirs * 1e3:.2f} ms per "
+          f"shell in process ({len(sample)} shells)")
+    for threads, wall in best.items():
+        print(f"ratio: pygeoops in process / the whole command on {threads} thread(s): "
+              f"{theirs / (wall / len(shells)):.0f}x")
+    print(f"ratio: pygeoops / oysterflow in process: {theirs / ours:.0f}x")
 
 
 if __name__ == "__main__":

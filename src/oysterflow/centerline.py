@@ -177,9 +177,10 @@ def centerlines(polygons, params: Params | None = None, batch_size=1000, progres
     batches = [todo[start : start + batch_size] for start in range(0, len(todo), batch_size)]
     with ThreadPoolExecutor(max(1, min(threads, len(batches)))) as pool:
         # the batches do not depend on the thread count: nor do the results
+        run = map if threads == 1 else pool.map
         done = 0
-        for idx, result in zip(batches, pool.map(lambda i: _batch(polygons[i], params),
-                                                 batches), strict=True):
+        for idx, result in zip(batches, run(lambda i: _batch(polygons[i], params), batches),
+                               strict=True):
             for key, values in result.items():
                 out[key][idx] = values
             done += len(idx)
