@@ -281,3 +281,69 @@ def test_the_command_runs_on_threads_and_refuses_zero(tmp_path):
                  "--threads", "2", "-q"]) == 0
     assert main(["centerlines", str(tmp_path / "o.gpkg"), "-o", str(tmp_path / "b.parquet"),
                  "--threads", "0", "-q"]) != 0
+
+
+@pytest.fixture(scope="module")
+def wide():
+    """Large, wide shells whose spine curves, the kind whose distal end was
+    cut back to a junction by the spine's own curvature."""
+    rng = np.random.default_rng(8)
+    p = synth.wide_shell_params(rng, 300)
+    shells = [synth.shell(p["length"][i], p["width"][i], hinge_width=p["hinge_width"][i],
+                          bend=p["bend"][i], bumps=p["bumps"][i],
+                          n_vertices=int(p["n_vertices"][i]), jitter=p["jitter"][i],
+                          azimuth=rng.uniform(0, 360), rng=rng) for i in range(300)]
+    return shells, centerlines([s.outline for s in shells])
+
+
+def test_wide_curved_shells_are_generated_as_asked(wide):
+    shells, _ = wide
+    widths = np.array([s.width for s in shells])
+    assert widths.min() >= 0.15 and widths.max() <= 0.25
+    assert all(s.outline.is_valid for s in shells)
+    assert np.allclose([s.true_line.length for s in shells], [s.length for s in shells],
+                       rtol=1e-3)
+    vertices = np.array([len(s.outline.exterior.coords) - 1 for s in shells])
+    assert ((vertices >= 1400) | (vertices <= 55)).all() and (vertices <= 55).any()
+
+
+def test_wide_curved_shells_keep_their_distal_end(wide):
+    # With the opening angle taken gross of the spine's curvature, junctions
+    # 15-30% from the distal end looked like corners: 2 of 600 such lines ran
+    # 6-8 cm off the true line and 99.67% of the length lay within 1 cm.
+    shells, out = wide
+    truths = [s.true_line for s in shells]
+    assert out["length_2d"].sum() / sum(s.length for s in shells) == pytest.approx(1.0, abs=0.003)
+    assert share_within(out["geometry"], truths, 0.01) >= 0.99
+    assert share_within(out["geometry"], truths, 0.03) == 1.0
+
+
+# A wide point-picked shell (0.1 mm, relative to its first vertex) whose curving
+# spine made a junction 15-30% from the distal end look like a corner: the line
+# was cut back there and ran 6.1 cm off the true line.
+WIDE_RING = [0, 0, -165, 225, -162, 522, -117, 816, -39, 1103, 35, 1392, 106, 1680, 275, 1921,
+             500, 2114, 685, 2348, 942, 2487, 1235, 2538, 1520, 2622, 1806, 2704, 2102, 2717,
+             2379, 2615, 2596, 2415, 2719, 2146, 2736, 1927, 2690, 1714, 2585, 1522, 2428, 1369,
+             2234, 1268, 2022, 1211, 1813, 1146, 1608, 1067, 1408, 976, 1214, 873, 1027, 757,
+             848, 631, 677, 493, 514, 346, 360, 189, 210, 30]
+WIDE_LINE = [0, 0, 94, 284, 162, 457, 207, 554, 255, 648, 304, 735, 359, 826, 422, 920, 480,
+             999, 555, 1094, 623, 1172, 710, 1264, 786, 1338, 866, 1408, 947, 1476, 1031, 1539,
+             1115, 1598, 1283, 1701, 1461, 1793, 1650, 1873, 1795, 1923, 1935, 1963, 2719, 2146]
+
+
+def test_a_curving_spine_is_not_taken_for_a_corner():
+    outline = shapely.Polygon(np.reshape(WIDE_RING, (-1, 2)) / 1e4)
+    truth = shapely.LineString(np.reshape(WIDE_LINE, (-1, 2)) / 1e4)
+    out = centerlines([outline])
+    assert out["distal_rule"][0] == "end"
+    assert shapely.hausdorff_distance(out["geometry"][0], truth) < 0.01
+    assert out["length_2d"][0] == pytest.approx(truth.length, rel=0.01)
+
+
+def test_reef_without_wide_shells_is_drawn_as_before():
+    a, b = synth.reef(30, seed=9), synth.reef(30, seed=9, wide_share=0.0)
+    assert all(shapely.equals_exact(x, y, 0) for x, y in zip(a["outline"], b["outline"],
+                                                             strict=True))
+    c = synth.reef(200, seed=9, wide_share=0.3)
+    share = np.mean((c["width"] >= 0.15) & (c["length"] >= 0.35))
+    assert 0.2 < share < 0.45

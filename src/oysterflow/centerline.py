@@ -870,7 +870,7 @@ def extend_end(P, R, D, cum, n_nodes, margin, source, p: Params):
         k < n_nodes[:, None] - 1)
     angle = np.full((S, K), np.inf)
     rows, cols = np.nonzero(near)
-    angle[rows, cols] = _opening_angle(P, R, cum, rows, cols)
+    angle[rows, cols] = _corner_angle(P, R, cum, rows, cols)
     sharpest = angle.argmin(axis=1)
     sharp = angle[np.arange(S), sharpest] < p.max_opening_angle
     cut = np.maximum(np.where(sharp, sharpest, 0), _covered_end(P, R, cum, n_nodes, p))
@@ -925,6 +925,34 @@ def _opening_angle(P, R, cum, rows, cols):
     cos = np.einsum("nd,nd->n", u, v) / np.maximum(
         np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1), 1e-300)
     return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def _corner_angle(P, R, cum, rows, cols):
+    """Opening angle at path nodes (``rows``, ``cols``) net of the path's
+    own curvature, degrees (180: the path runs on as it curved before).
+
+    As :func:`_opening_angle`, with the neighbours one inscribed radius
+    before and after the node; the turn there is compared with the turn of
+    the path over the next radius inwards. On a wide shell whose spine
+    curves, a radius is a long stretch of the path, and the curve alone
+    turns it by 30-50 degrees across the junction: without this, junctions
+    where a lamella or the margin branches off look like corners, and the
+    end is cut back by a quarter of the shell.
+    """
+    step = np.maximum(np.nan_to_num(R[rows, cols]), 1e-12)
+    at = cum[rows, cols]
+    node = P[rows, cols]
+    outer = interp_along(cum, P, at - step, rows)
+    inner = interp_along(cum, P, at + step, rows)
+    deeper = interp_along(cum, P, at + 2 * step, rows)
+
+    def heading(a, b):
+        return np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0])
+
+    turn = heading(node, outer) - heading(inner, node)
+    curve = heading(inner, node) - heading(deeper, inner)
+    bend = (turn - curve + np.pi) % (2 * np.pi) - np.pi
+    return 180.0 - np.degrees(np.abs(bend))
 
 
 def _extension(P, cum, cut, margin, source, share, n_fit=8):

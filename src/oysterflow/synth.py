@@ -190,17 +190,20 @@ def _placement(azimuth, center, hinge, distal):
     return lambda xy: xy @ rot.T + offset
 
 
-def random_shell_params(rng, n):
+def random_shell_params(rng, n, wide_share=0.0):
     """Draw shell shapes like the Stetten reef's (Table 2 length statistics).
 
     Mixes long-and-thin, short-and-wide and long-and-wide shells, straight
-    and curved, point-picked and freehand outlines.
+    and curved, point-picked and freehand outlines. A share ``wide_share``
+    of them are then redrawn as wide curved shells
+    (:func:`wide_shell_params`); with the default 0 the draws are those of
+    earlier versions, shell for shell.
     """
     length = np.clip(rng.normal(LENGTH_MEAN, LENGTH_STD, n), *LENGTH_RANGE)
     elongation = rng.uniform(1.4, 4.0, n)
     width = np.minimum(length / elongation, 0.22)
     freehand = rng.random(n) < 0.4
-    return {
+    params = {
         "length": length,
         "width": width,
         "hinge_width": width * rng.uniform(0.15, 0.4, n),
@@ -211,9 +214,34 @@ def random_shell_params(rng, n):
         "n_vertices": np.where(freehand, rng.integers(500, 2001, n), rng.integers(25, 76, n)),
         "jitter": np.where(freehand, 0.0007, 0.0),
     }
+    if wide_share > 0:
+        wide = np.flatnonzero(rng.random(n) < wide_share)
+        for key, values in wide_shell_params(rng, len(wide)).items():
+            params[key] = params[key].astype(values.dtype)
+            params[key][wide] = values
+    return params
 
 
-def reef(n_shells=200, *, seed=0, extent=None):
+def wide_shell_params(rng, n):
+    """Draw large, wide shells whose spine curves: 15-25 cm wide, 35-50 cm
+    long, a broad rounded distal margin, drawn freehand (1400-2000 vertices)
+    or point by point (30-55 vertices). Their distal end is where a
+    straight extension along the last chord misses the curving spine."""
+    width = rng.uniform(0.15, 0.25, n)
+    length = np.maximum(rng.uniform(0.35, 0.50, n), 1.6 * width)
+    freehand = rng.random(n) < 0.5
+    return {
+        "length": length,
+        "width": width,
+        "hinge_width": width * rng.uniform(0.15, 0.35, n),
+        "bend": rng.uniform(20, 60, n) * rng.choice([-1, 1], n),
+        "bumps": rng.poisson(0.8, n),
+        "n_vertices": np.where(freehand, rng.integers(1400, 2001, n), rng.integers(30, 56, n)),
+        "jitter": np.where(freehand, 0.0007, 0.0),
+    }
+
+
+def reef(n_shells=200, *, seed=0, extent=None, wide_share=0.0):
     """Generate a reef of non-overlapping shells.
 
     Parameters
@@ -223,6 +251,9 @@ def reef(n_shells=200, *, seed=0, extent=None):
     extent : (xmin, ymin, xmax, ymax), optional
         Area to fill, m; by default a square holding the shells at about a
         fifth cover, anchored at (500000, 5300000) like a UTM grid.
+    wide_share : float
+        Share of wide curved shells (:func:`wide_shell_params`); 0 gives the
+        reefs of earlier versions, shell for shell.
 
     Returns
     -------
@@ -232,7 +263,7 @@ def reef(n_shells=200, *, seed=0, extent=None):
         ``overlap``, ``arch``, ``center_x``, ``center_y``.
     """
     rng = np.random.default_rng(seed)
-    params = random_shell_params(rng, n_shells)
+    params = random_shell_params(rng, n_shells, wide_share)
     # A storm-aligned population plus a random one gives the rose diagram a shape.
     aligned = rng.random(n_shells) < 0.6
     azimuth = np.where(aligned, rng.normal(40, 20, n_shells), rng.uniform(0, 360, n_shells)) % 360
