@@ -376,11 +376,12 @@ def _assemble(points, tris, shell, simple, rings):
         none = np.zeros(0, dtype=np.int64)
         return {"points": np.zeros((0, 2)), "triangles": empty, "neighbors": empty,
                 "shell": none, "degree": none, "start": none, "group": none}
-    table = np.concatenate(tris)
+    # each record holds three corners and three neighbours: plain columns
+    table = np.concatenate([t.view(np.uint32).reshape(-1, 6) for t in tris]).T.copy()
     # CDT's triangles turn anticlockwise: a simple ring's triangle is inside
     # when its corners come in ring order (cyclically increasing) on an
     # anticlockwise ring, in reverse order on a clockwise one
-    p, q, r = table["vertices"].T.copy()
+    p, q, r = table[:3]
     increasing = (p < q).view(np.uint8) + (q < r).view(np.uint8) + (r < p).view(np.uint8) == 2
     anticlockwise = _ring_turn(rings[shell]) > 0
     on_simple = np.repeat(simple, n_all)
@@ -391,15 +392,15 @@ def _assemble(points, tris, shell, simple, rings):
     # the super-triangle's vertices come first in a table that still holds them
     v_off = np.cumsum([0] + [len(v) for v in points[:-1]], dtype=np.int64) - 3 * simple
     t_off = (np.cumsum(n_all) - n_all).take(tri_shell)
-    neighbors = table["neighbors"].take(kept, axis=0).astype(np.int64)
+    neighbors = table[3:].take(kept, axis=1).T.astype(np.int64)
     neighbors = np.where(neighbors == cdt.NO_NEIGHBOR, -1, neighbors + t_off[:, None])
-    new_index = np.full(len(table) + 1, -1)
+    new_index = np.full(len(p) + 1, -1)
     new_index[kept] = np.arange(len(kept))
     neighbors = new_index.take(neighbors)
     new_shell = np.r_[True, tri_shell[1:] != tri_shell[:-1]]
     return {
         "points": np.concatenate(points),
-        "triangles": table["vertices"].take(kept, axis=0).astype(np.int64)
+        "triangles": table[:3].take(kept, axis=1).T.astype(np.int64)
         + v_off.take(tri_shell)[:, None],
         "neighbors": neighbors,
         "shell": shell.take(tri_shell),
