@@ -12,7 +12,8 @@ Prints, in one run on the same generated outlines:
   command's whole process per shell.
 
 ``--mix reef`` draws the reef mix of :func:`oysterflow.synth.random_shell_params`
-(point-picked and freehand outlines, wide curved shells); ``--mix simple`` draws
+(point-picked and freehand outlines) with a fifth of wide curved shells;
+``--mix simple`` draws
 shells of 100-150 vertices, as hand-picked outlines of simple shapes come.
 
 Usage: ``python benchmarks/centerline_speed.py [--mix reef|simple] [--n 10284]
@@ -39,10 +40,11 @@ STETTEN_COUNT = 10_284
 
 
 def outlines(n, seed=0, mix="reef"):
-    """``n`` shells of the reef mix (or of 100-150 vertices each, ``mix="simple"``)
-    laid on a grid (no overlap test needed)."""
+    """``n`` shells of the reef mix with a fifth of wide curved shells (or of
+    100-150 vertices each, ``mix="simple"``) laid on a grid (no overlap test
+    needed)."""
     rng = np.random.default_rng(seed)
-    p = synth.random_shell_params(rng, n)
+    p = synth.random_shell_params(rng, n, wide_share=0.2 if mix == "reef" else 0.0)
     if mix == "simple":
         p["n_vertices"] = rng.integers(100, 151, n)
         p["jitter"] = np.zeros(n)
