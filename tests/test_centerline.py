@@ -220,25 +220,25 @@ def test_a_shells_line_does_not_depend_on_the_shells_batched_with_it():
 
 
 def test_triangulation_fills_each_ring_with_its_segments_as_edges():
-    from oysterflow.centerline import resample_outlines, triangulate
+    from oysterflow.centerline import _resample_outlines, _triangulate
 
     outlines = synth.reef(200, seed=5)["outline"]
-    rings, _, _ = resample_outlines(outlines, 100)
-    tri = triangulate(rings)
-    corners = tri["points"][tri["triangles"]]
+    rings, _, _ = _resample_outlines(outlines, 100)
+    tri = _triangulate(rings)
+    corners = tri.points[tri.triangles]
     u, v = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
-    area = np.bincount(tri["shell"], 0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]))
+    area = np.bincount(tri.shell, 0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]))
     assert area == pytest.approx(shapely.area(shapely.polygons(rings)), rel=1e-12)
     # the constraint edges are exact: the sides that belong to one triangle
     # only are the ring's segments, and they have no neighbour
-    sides = np.sort(np.stack([tri["triangles"], np.roll(tri["triangles"], -1, axis=1)], -1), -1)
+    sides = np.sort(np.stack([tri.triangles, np.roll(tri.triangles, -1, axis=1)], -1), -1)
     edges, count = np.unique(sides.reshape(-1, 2), axis=0, return_counts=True)
     first = np.arange(len(rings)) * 100  # each ring's points, no vertex added
     ring_edges = np.sort(np.stack([first[:, None] + np.arange(100),
                                    first[:, None] + (np.arange(100) + 1) % 100], -1), -1)
-    assert len(tri["points"]) == rings.shape[0] * 100
+    assert len(tri.points) == rings.shape[0] * 100
     assert np.array_equal(edges[count == 1], np.unique(ring_edges.reshape(-1, 2), axis=0))
-    assert (tri["neighbors"] < 0).sum() == (count == 1).sum()
+    assert (tri.neighbors < 0).sum() == (count == 1).sum()
 
 
 @pytest.mark.parametrize("ring, n_triangles", [
@@ -251,10 +251,10 @@ def test_triangulation_fills_each_ring_with_its_segments_as_edges():
     ([(0, 0), (1e200, 0), (0, 1e200)], 0),                   # beyond CDT's range
 ])
 def test_degenerate_rings_are_triangulated_or_skipped(ring, n_triangles):
-    from oysterflow.centerline import triangulate
+    from oysterflow.centerline import _triangulate
 
-    tri = triangulate(np.array(ring, dtype=float)[None])
-    assert len(tri["triangles"]) == n_triangles
+    tri = _triangulate(np.array(ring, dtype=float)[None])
+    assert len(tri.triangles) == n_triangles
 
 
 def test_results_do_not_depend_on_the_thread_count(reef):

@@ -13,14 +13,28 @@ Implements steps 1-5 of Djuricic et al. (2016), section 2.3:
    where a straighter side branch reaches about as far, takes that branch;
 4. each end is extended to the outline, under the continuity rules: a
    junction within 30% of the line's length from the end (beyond 70% from the
-   other end) whose opening angle is under 155 degrees marks a branch into a
-   corner of the outline; the line is cut back to the sharpest such junction
-   and extended from there by a line fit to the boundary;
+   other end) whose opening angle, net of the path's own curvature, is under
+   155 degrees marks a branch into a corner of the outline; the line is cut
+   back to the sharpest such junction and extended from there by a line fit
+   to the boundary;
 5. the extended line is smoothed by a least-squares cubic Bézier curve
-   whose ends stay on the outline.
+   whose ends stay on the outline, corrected locally where it would leave
+   the outline.
 
-Everything after the triangulation is vectorised over all shells at once.
-All lengths are in the outline's CRS units (metres), angles in degrees.
+Everything after the triangulation is vectorised over all shells of a batch,
+and batches run side by side on threads. All lengths are in the outline's
+CRS units (metres), angles in degrees. docs/centerline.md says how the
+paper's words were read.
+
+References
+----------
+Djuricic, A., Puttonen, E., Harzhauser, M., Mandic, O., Székely, B. and
+Pfeifer, N. (2016). 3D central line extraction of fossil oyster shells.
+ISPRS Annals of the Photogrammetry, Remote Sensing and Spatial Information
+Sciences, III-5, 121 (XXIII ISPRS Congress, Prague).
+
+Amirkhanov, A. CDT: constrained Delaunay triangulation, C++ library with
+Python bindings (pythoncdt), MPL-2.0. https://github.com/artem-ogre/CDT
 
 Examples
 --------
@@ -41,7 +55,9 @@ import numpy as np
 import pythoncdt as cdt
 import shapely
 
-RULES = np.array(["end", "junction", "fit"], dtype=object)
+__all__ = ["Params", "centerlines"]
+
+_RULES = np.array(["end", "junction", "fit"], dtype=object)
 
 
 @dataclass(frozen=True)
@@ -125,6 +141,92 @@ class Params:
 
 
 
+@dataclass(frozen=True)
+class _Source:
+    """The input rings of a batch, for extensions that end exactly on them.
+
+    ``vertices`` holds the x and y of the closed rings laid end to end, ring
+    ``i`` starting at ``first[i]`` with ``count[i]`` segments (subtract
+    ``origin[i]`` for local coordinates); ``segment`` (S, n) the input
+    segment each resampled point lies on.
+    """
+
+    vertices: tuple
+    origin: np.ndarray
+    first: np.ndarray
+    count: np.ndarray
+    segment: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Triangles:
+    """The constrained Delaunay triangles of a batch's resampled rings.
+
+    ``points`` (V, 2), ``triangles`` (T, 3) and ``neighbors`` (T, 3) are
+    global indices (-1: no neighbour); ``shell`` (T,) the row of each
+    triangle's shell, ``degree`` (T,) its neighbours in the dual tree,
+    ``start`` the first triangle of each triangulated shell and ``group``
+    (T,) the rank of each triangle's shell among them.
+    """
+
+    points: np.ndarray
+    triangles: np.ndarray
+    neighbors: np.ndarray
+    shell: np.ndarray
+    degree: np.ndarray
+    start: np.ndarray
+    group: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Tree:
+    """The Voronoi tree of a batch (paper step 2): one vertex per triangle,
+    at ``nodes`` (T, 2) with inscribed radius ``radius`` (T,), joined to the
+    vertices of the ``neighbors`` (T, 3) triangles by edges of length
+    ``edge`` (T, 3); ``degree``, ``shell``, ``start`` and ``group`` as in
+    :class:`_Triangles`."""
+
+    nodes: np.ndarray
+    radius: np.ndarray
+    neighbors: np.ndarray
+    edge: np.ndarray
+    degree: np.ndarray
+    shell: np.ndarray
+    start: np.ndarray
+    group: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Paths:
+    """Padded paths through the tree, one per shell: vertex ``index`` (S, K,
+    -1 padded), ``n_nodes`` (S,), and along them the ``points`` (S, K, 2),
+    inscribed ``radius``, tree ``degree`` and arc length ``cum`` (S, K);
+    padding repeats each path's last node."""
+
+    index: np.ndarray
+    n_nodes: np.ndarray
+    points: np.ndarray
+    radius: np.ndarray
+    degree: np.ndarray
+    cum: np.ndarray
+
+    def reversed(self):
+        """The same paths run from their other end."""
+        P, R, D = _reverse(self.n_nodes, self.points, self.radius, self.degree)
+        return _Paths(self.index, self.n_nodes, P, R, D, _arclength(P))
+
+
+@dataclass(frozen=True)
+class _End:
+    """How each path is extended at one end (paper step 4): from node
+    ``cut`` under ``rule`` (0 end, 1 junction, 2 fit) to ``hit`` (S, 2) on
+    the outline."""
+
+    cut: np.ndarray
+    rule: np.ndarray
+    hit: np.ndarray
+
+
 def centerlines(polygons, params: Params | None = None, batch_size=1000, progress=None,
                 threads=1, **kw):
     """Central lines of many outlines.
@@ -153,7 +255,7 @@ def centerlines(polygons, params: Params | None = None, batch_size=1000, progres
         ``status``, ``length_2d`` (m), ``area`` (m²), ``max_width`` (m),
         ``hinge_width``, ``distal_width`` (m), ``n_branches``,
         ``hinge_rule``, ``distal_rule``, ``line_corrected`` (the smoothed
-        curve left the outline and was corrected, :func:`keep_inside`) and
+        curve left the outline and was corrected, :func:`_keep_inside`) and
         ``geometry`` (LineString, hinge -> distal, inside the outline with
         both ends on it; None where failed).
     """
@@ -190,32 +292,28 @@ def centerlines(polygons, params: Params | None = None, batch_size=1000, progres
 
 
 def _batch(polygons, p: Params):
-    rings, origin, source = resample_outlines(polygons, p.max_points)
+    rings, origin, source = _resample_outlines(polygons, p.max_points)
     local = shapely.polygons(rings)
     shapely.prepare(local)
-    tri = triangulate(rings)
-    nodes, radius = voronoi_vertices(tri, local)
-    tri["edge"] = _edge_lengths(nodes, tri["neighbors"])
-    keep = prune_spurs(tri, nodes, radius, p)
-    path, n_nodes = longest_paths(tri, radius, keep)
-    P, R, D, cum = _path_values(path, n_nodes, nodes, radius, tri["degree"])
-    changed, path, n_nodes = reroute_lobes(tri, nodes, radius, path, n_nodes, P, R, D, cum,
-                                           p)
+    tri = _triangulate(rings)
+    tree = _voronoi_tree(tri, local)
+    keep = _prune_spurs(tree, p)
+    path, n_nodes = _longest_paths(tree, keep)
+    paths = _path_values(path, n_nodes, tree)
+    changed, path, n_nodes = _reroute_lobes(tree, paths, p)
     if len(changed):
-        values = _path_values(path[changed], n_nodes[changed], nodes, radius, tri["degree"])
-        P, R, D, cum = (_set_rows(a, changed, b) for a, b in zip((P, R, D, cum), values,
-                                                                   strict=True))
-    ok = n_nodes >= 2
-    head, tail, hinge_first = _orient(cum, R, n_nodes, p)
+        paths = _set_paths(paths, changed, _path_values(path[changed], n_nodes[changed], tree),
+                           path, n_nodes)
+    ok = paths.n_nodes >= 2
+    head, tail, hinge_first = _orient(paths, p)
     margin = _segments(rings, np.roll(rings, -1, axis=1))
-    ext_a = extend_end(P, R, D, cum, n_nodes, margin, source, p)
-    Pr, Rr, Dr = _reverse(n_nodes, P, R, D)
-    ext_b = extend_end(Pr, Rr, Dr, _arclength(Pr), n_nodes, margin, source, p)
-    raw = _extended_path(P, n_nodes, ext_a, ext_b)
+    ext_a = _extend_end(paths, margin, source, p)
+    ext_b = _extend_end(paths.reversed(), margin, source, p)
+    raw = _extended_path(paths.points, paths.n_nodes, ext_a, ext_b)
     outlines = _exteriors(polygons)
-    line, corrected, left = keep_inside(smooth(raw, p), raw, origin, outlines, ok, p)
+    line, corrected, left = _keep_inside(_smooth(raw, p), raw, origin, outlines, ok, p)
     line = np.where(hinge_first[:, None, None], line, line[:, ::-1])
-    rule_a, rule_b = RULES[ext_a["rule"]], RULES[ext_b["rule"]]
+    rule_a, rule_b = _RULES[ext_a.rule], _RULES[ext_b.rule]
     world = line + origin[:, None, :]
     geometry = shapely.linestrings(world.reshape(-1, 2),
                                    indices=np.repeat(np.arange(len(world)), world.shape[1]))
@@ -226,10 +324,11 @@ def _batch(polygons, p: Params):
     return {
         "status": status,
         "length_2d": np.where(ok, shapely.length(geometry), np.nan),
-        "max_width": np.where(ok, 2 * np.nanmax(np.where(np.isnan(R), -1, R), axis=1), np.nan),
+        "max_width": np.where(ok, 2 * np.nanmax(np.where(np.isnan(paths.radius), -1, paths.radius),
+                                                axis=1), np.nan),
         "hinge_width": np.where(ok, np.where(hinge_first, head, tail), np.nan),
         "distal_width": np.where(ok, np.where(hinge_first, tail, head), np.nan),
-        "n_branches": np.bincount(tri["shell"][tri["degree"] == 1], minlength=len(polygons)),
+        "n_branches": np.bincount(tree.shell[tree.degree == 1], minlength=len(polygons)),
         "hinge_rule": np.where(ok, np.where(hinge_first, rule_a, rule_b), ""),
         "distal_rule": np.where(ok, np.where(hinge_first, rule_b, rule_a), ""),
         "line_corrected": corrected & ok,
@@ -237,7 +336,7 @@ def _batch(polygons, p: Params):
     }
 
 
-def resample_outlines(polygons, n_points):
+def _resample_outlines(polygons, n_points):
     """Resample each exterior ring to ``n_points`` at even spacing.
 
     Returns
@@ -248,12 +347,9 @@ def resample_outlines(polygons, n_points):
     origin : ndarray, shape (S, 2)
         The first vertex of each ring; subtracting it keeps the circumcentre
         arithmetic exact for large (e.g. UTM) coordinates.
-    source : dict
-        The input rings (``vertices``, the x and y of closed rings laid end
-        to end, ring ``i`` starting at ``first[i]`` with ``count[i]``
-        segments; subtract ``origin`` for local coordinates) and, for every
-        resampled point, the input segment it lies on (``segment``), so that
-        extensions can end exactly on the input.
+    source : _Source
+        The input rings and, for every resampled point, the input segment it
+        lies on, so that extensions can end exactly on the input.
     """
     if shapely.get_num_interior_rings(polygons).any():
         polygons = shapely.polygons(shapely.get_exterior_ring(polygons))
@@ -270,9 +366,7 @@ def resample_outlines(polygons, n_points):
     rings = np.empty(segment.shape + (2,))
     for axis, (v, d) in enumerate(((x, dx), (y, dy))):
         rings[..., axis] = v.take(segment) + frac * d.take(segment) - origin[:, axis, None]
-    source = {"vertices": (x, y), "origin": origin, "first": first, "segment": segment,
-              "count": count}
-    return rings, origin, source
+    return rings, origin, _Source((x, y), origin, first, count, segment)
 
 
 def _even_positions(seg, first, count, n_points):
@@ -293,7 +387,7 @@ def _even_positions(seg, first, count, n_points):
     return segment, (where - start) / np.maximum(seg[segment], 1e-300)
 
 
-def triangulate(rings):
+def _triangulate(rings):
     """Constrained Delaunay triangulation of each ring (outline segments as
     constraints), with the CDT library (``pythoncdt``, MPL-2.0).
 
@@ -309,13 +403,7 @@ def triangulate(rings):
 
     Returns
     -------
-    dict
-        ``points`` (V, 2), ``triangles`` (T, 3) and ``neighbors`` (T, 3) as
-        global indices (-1: no neighbour), ``shell`` (T,) and ``degree`` (T,),
-        the number of neighbours of each triangle in the dual tree; ``start``
-        (the first triangle of each triangulated shell) and ``group`` (T,),
-        the rank of each triangle's shell among them, for per-shell
-        reductions.
+    _Triangles
     """
     n = rings.shape[1]
     edges = np.c_[np.arange(n), (np.arange(n) + 1) % n].astype(np.uintc)
@@ -337,7 +425,7 @@ def triangulate(rings):
 def _triangulate_ring(ring, edges):
     """CDT of one ring: its points, CDT's triangle table, and whether that
     table still holds the triangles outside the ring (see
-    :func:`triangulate`); None if CDT cannot triangulate it."""
+    :func:`_triangulate`); None if CDT cannot _triangulate it."""
     t = _cdt(ring, edges)
     if t is not None and t.vertices_count() == len(ring) + 3:
         return ring, t.triangles_array(), True
@@ -369,13 +457,12 @@ def _cdt(ring, edges):
 
 def _assemble(points, tris, shell, simple, rings):
     """The triangles inside each ring, from CDT's output, with global indices
-    (see :func:`triangulate`)."""
+    (see :func:`_triangulate`)."""
     n_all = np.array([len(t) for t in tris], dtype=np.int64)
     if not n_all.sum():
         empty = np.zeros((0, 3), dtype=np.int64)
         none = np.zeros(0, dtype=np.int64)
-        return {"points": np.zeros((0, 2)), "triangles": empty, "neighbors": empty,
-                "shell": none, "degree": none, "start": none, "group": none}
+        return _Triangles(np.zeros((0, 2)), empty, empty, none, none, none, none)
     # each record holds three corners and three neighbours: plain columns
     table = np.concatenate([t.view(np.uint32).reshape(-1, 6) for t in tris]).T.copy()
     # CDT's triangles turn anticlockwise: a simple ring's triangle is inside
@@ -398,16 +485,16 @@ def _assemble(points, tris, shell, simple, rings):
     new_index[kept] = np.arange(len(kept))
     neighbors = new_index.take(neighbors)
     new_shell = np.r_[True, tri_shell[1:] != tri_shell[:-1]]
-    return {
-        "points": np.concatenate(points),
-        "triangles": table[:3].take(kept, axis=1).T.astype(np.int64)
+    return _Triangles(
+        points=np.concatenate(points),
+        triangles=table[:3].take(kept, axis=1).T.astype(np.int64)
         + v_off.take(tri_shell)[:, None],
-        "neighbors": neighbors,
-        "shell": shell.take(tri_shell),
-        "degree": _degree(neighbors),
-        "start": np.flatnonzero(new_shell),
-        "group": np.cumsum(new_shell) - 1,
-    }
+        neighbors=neighbors,
+        shell=shell.take(tri_shell),
+        degree=_degree(neighbors),
+        start=np.flatnonzero(new_shell),
+        group=np.cumsum(new_shell) - 1,
+    )
 
 
 def _ring_turn(rings):
@@ -416,7 +503,14 @@ def _ring_turn(rings):
     return np.sign((x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y).sum(axis=1))
 
 
-def voronoi_vertices(tri, outlines):
+def _voronoi_tree(tri, outlines):
+    """The Voronoi tree of the triangles (:func:`_voronoi_vertices`)."""
+    nodes, radius = _voronoi_vertices(tri, outlines)
+    return _Tree(nodes, radius, tri.neighbors, _edge_lengths(nodes, tri.neighbors), tri.degree,
+                 tri.shell, tri.start, tri.group)
+
+
+def _voronoi_vertices(tri, outlines):
     """Voronoi vertices (circumcentres) of the triangles and their radii.
 
     A circumcentre outside the outline is not a Voronoi vertex inside the
@@ -426,7 +520,7 @@ def voronoi_vertices(tri, outlines):
     that vertex (for a replaced vertex, its distance to the outline).
     """
     # corner coordinates as contiguous (T,) arrays: strided columns are slow
-    corners, (x, y) = tri["triangles"].T.copy(), tri["points"].T.copy()
+    corners, (x, y) = tri.triangles.T.copy(), tri.points.T.copy()
     (ax, bx, cx), (ay, by, cy) = x.take(corners), y.take(corners)
     d = 2 * (ax * (by - cy) + bx * (cy - ay) + cx * (ay - by))
     sa, sb, sc = ax * ax + ay * ay, bx * bx + by * by, cx * cx + cy * cy
@@ -441,13 +535,13 @@ def voronoi_vertices(tri, outlines):
     centre = np.c_[ux, uy]
     cand = np.flatnonzero(~_in_triangle(ux, uy, (ax, ay), (bx, by), (cx, cy)))
     if len(cand):
-        shell = tri["shell"][cand]
+        shell = tri.shell[cand]
         lost = cand[~shapely.contains_xy(outlines[shell], ux[cand], uy[cand])]
         a, b, c = (np.c_[x[lost], y[lost]] for x, y in ((ax, ay), (bx, by), (cx, cy)))
         side_a, side_b, side_c = (np.hypot(*(u - v).T)[:, None] for u, v in
                                   ((b, c), (c, a), (a, b)))
         centre[lost] = (side_a * a + side_b * b + side_c * c) / (side_a + side_b + side_c)
-        margin = shapely.get_exterior_ring(outlines[tri["shell"][lost]])
+        margin = shapely.get_exterior_ring(outlines[tri.shell[lost]])
         radius[lost] = shapely.distance(shapely.points(centre[lost]), margin)
     return centre, radius
 
@@ -473,7 +567,7 @@ def _in_triangle(px, py, a, b, c):
     return ((s1 >= 0) & (s2 >= 0) & (s3 >= 0)) | ((s1 <= 0) & (s2 <= 0) & (s3 <= 0))
 
 
-def prune_spurs(tri, nodes, radius, p: Params):
+def _prune_spurs(tree, p: Params):
     """Mark the Voronoi vertices kept after pruning insignificant side branches.
 
     A branch runs from a leaf to the first junction (a vertex with three
@@ -491,19 +585,20 @@ def prune_spurs(tri, nodes, radius, p: Params):
     -------
     keep : ndarray of bool, shape (T,)
     """
+    nodes, radius = tree.nodes, tree.radius
     keep = np.ones(len(radius), dtype=bool)
     if p.prune_ratio <= 0 or not len(radius):
         return keep
-    nbr, shell = tri["neighbors"], tri["shell"]
+    nbr, shell = tree.neighbors, tree.shell
     n_shells = int(shell.max()) + 1
-    widest = np.maximum.reduceat(radius, tri["start"]).take(tri["group"])
-    live, degree = nbr, tri["degree"]  # all kept in the first round
+    widest = np.maximum.reduceat(radius, tree.start).take(tree.group)
+    live, degree = nbr, tree.degree  # all kept in the first round
     for round_ in range(p.prune_passes):
         if round_:
             live = _live(nbr, keep)
             degree = _degree(live)
         leaves = np.flatnonzero(keep & (degree == 1))
-        visited, owner, length, junction = _branches(leaves, live, degree, tri["edge"],
+        visited, owner, length, junction = _branches(leaves, live, degree, tree.edge,
                                                      p.prune_ratio * widest)
         at = np.clip(junction, 0, None)
         r_junction = radius[at]
@@ -562,7 +657,7 @@ def _branches(leaves, nbr, degree, edge, limit):
     return np.concatenate(visited), np.concatenate(owner), length, junction
 
 
-def longest_paths(tri, radius, keep=None):
+def _longest_paths(tree, keep=None):
     """Longest path of each shell's Voronoi tree, by two sweeps.
 
     On a tree the vertex farthest from any start is one end of the longest
@@ -579,24 +674,25 @@ def longest_paths(tri, radius, keep=None):
         Vertex indices along each path, -1 padded.
     n_nodes : ndarray, shape (S,)
     """
+    radius = tree.radius
     keep = np.ones(len(radius), dtype=bool) if keep is None else keep
-    live = _live(tri["neighbors"], keep)
-    shell = tri["shell"]
+    live = _live(tree.neighbors, keep)
+    shell = tree.shell
     n_shells = int(shell.max()) + 1 if len(shell) else 0
     # the widest vertex, near the middle of the shell, starts a shallow first sweep
-    starts = _farthest(radius, tri, keep) if len(shell) else np.zeros(0, dtype=np.int64)
+    starts = _farthest(radius, tree, keep) if len(shell) else np.zeros(0, dtype=np.int64)
     present = np.zeros(n_shells, dtype=bool)
     present[shell[starts]] = True
-    dist, _ = _sweep(live, tri["edge"], starts)
-    far = _farthest(dist + radius, tri, keep)
-    dist, parent = _sweep(live, tri["edge"], far)
+    dist, _ = _sweep(live, tree.edge, starts)
+    far = _farthest(dist + radius, tree, keep)
+    dist, parent = _sweep(live, tree.edge, far)
     end = np.full(n_shells, -1)
-    end[present] = _farthest(dist + radius, tri, keep)
+    end[present] = _farthest(dist + radius, tree, keep)
     path = _walk(end, parent, present)
     return path, (path >= 0).sum(axis=1)
 
 
-def reroute_lobes(tri, nodes, radius, path, n_nodes, P, R, D, cum, p: Params):
+def _reroute_lobes(tree, paths, p: Params):
     """Re-route paths that end in a lobe of the outline instead of the axis.
 
     Where the longest path turns into a corner (opening angle under
@@ -613,16 +709,16 @@ def reroute_lobes(tri, nodes, radius, path, n_nodes, P, R, D, cum, p: Params):
     and extends it by a straight line, only applies within 30% of the ends;
     beyond that the straight line would stand in for too much of the shell.
 
-    ``P``, ``R``, ``D`` and ``cum`` are the points, inscribed radii, tree
-    degrees and arc lengths along the paths (:func:`_path_values`).
-
     Returns
     -------
     changed : ndarray of int
         The re-routed rows.
     path, n_nodes
-        As from :func:`longest_paths`, with those rows replaced.
+        As from :func:`_longest_paths`, with those rows replaced.
     """
+    nodes, radius = tree.nodes, tree.radius
+    path, n_nodes = paths.index, paths.n_nodes
+    P, R, D, cum = paths.points, paths.radius, paths.degree, paths.cum
     none = np.zeros(0, dtype=np.int64)
     if p.lobe_tolerance <= 0 or not len(path):
         return none, path, n_nodes
@@ -648,7 +744,7 @@ def reroute_lobes(tri, nodes, radius, path, n_nodes, P, R, D, cum, p: Params):
     # opening angles on the few paths concerned only
     sub, at = np.unique(rows, return_inverse=True)
     corner = _opening_angle(P[sub], R[sub], cum[sub], at, cols) < p.max_opening_angle
-    nbr = tri["neighbors"][junction]
+    nbr = tree.neighbors[junction]
     on_path = (nbr == path[rows, cols - 1][:, None]) | (nbr == path[rows, cols + 1][:, None])
     side = np.where(on_path | (nbr < 0), -1, nbr).max(axis=1)
     ok = corner & (side >= 0)
@@ -665,7 +761,7 @@ def reroute_lobes(tri, nodes, radius, path, n_nodes, P, R, D, cum, p: Params):
 
     first, last = path[rows, 0], path[rows, n_nodes[rows] - 1]
     end, other = np.where(tail, last, first), np.where(tail, first, last)
-    leaf, side_reach, parent = _side_branches(tri["neighbors"], nodes, radius, path, junction,
+    leaf, side_reach, parent = _side_branches(tree.neighbors, nodes, radius, path, junction,
                                               side)
     gain = angle(leaf, other) - angle(end, other)
     swap = (side_reach >= (1 - p.lobe_tolerance) * reach(end)) & (gain > 0)
@@ -754,11 +850,11 @@ def _slots(vertices):
     return vertices[:, None] * 3 + np.arange(3)
 
 
-def _farthest(score, tri, keep):
+def _farthest(score, tree, keep):
     """Index of the highest score of each shell that has kept vertices."""
     score = np.where(keep & (score >= 0), score, -np.inf)
-    top = np.flatnonzero(score == np.maximum.reduceat(score, tri["start"]).take(tri["group"]))
-    shell = tri["shell"]
+    top = np.flatnonzero(score == np.maximum.reduceat(score, tree.start).take(tree.group))
+    shell = tree.shell
     first = top[np.r_[True, shell[top][1:] != shell[top][:-1]]]
     return first[np.isfinite(score[first])]
 
@@ -772,11 +868,19 @@ def _walk(end, pred, present):
     return np.stack(steps, axis=1)
 
 
-def _path_values(path, n_nodes, nodes, radius, degree):
-    """Points (S, K, 2), inscribed radii, tree degrees and arc lengths
-    (S, K) along padded paths."""
-    P, R, D = _gather(path, n_nodes, nodes, radius, degree)
-    return P, R, D, _arclength(P)
+def _path_values(path, n_nodes, tree):
+    """The values along padded paths (S, K) of the tree."""
+    P, R, D = _gather(path, n_nodes, tree.nodes, tree.radius, tree.degree)
+    return _Paths(path, n_nodes, P, R, D, _arclength(P))
+
+
+def _set_paths(paths, rows, values, index, n_nodes):
+    """``paths`` with ``rows`` replaced by ``values`` (:func:`_set_rows`), and
+    the new ``index`` and ``n_nodes`` of all paths."""
+    P, R, D, cum = (_set_rows(a, rows, b) for a, b in zip(
+        (paths.points, paths.radius, paths.degree, paths.cum),
+        (values.points, values.radius, values.degree, values.cum), strict=True))
+    return _Paths(index, n_nodes, P, R, D, cum)
 
 
 def _set_rows(a, rows, values):
@@ -817,7 +921,7 @@ def _arclength(P):
     return np.concatenate([np.zeros((len(P), 1)), np.cumsum(np.nan_to_num(step), axis=1)], axis=1)
 
 
-def interp_along(cum, values, at, rows=None):
+def _interp_along(cum, values, at, rows=None):
     """Values at arc lengths ``at`` along padded paths (S, K, d).
 
     ``at`` is (S, m), one row of queries per path, or, with ``rows``, a flat
@@ -850,20 +954,18 @@ def interp_along(cum, values, at, rows=None):
     return out.reshape(np.shape(at) + (v.shape[1],))
 
 
-def extend_end(P, R, D, cum, n_nodes, margin, source, p: Params):
+def _extend_end(paths, margin, source, p: Params):
     """Apply the continuity rules at the first end of each path (step 4).
 
     ``margin`` holds the segments of the resampled outlines
     (:func:`_segments`), ``source`` the input outlines
-    (:func:`resample_outlines`).
+    (:func:`_resample_outlines`).
 
     Returns
     -------
-    dict
-        ``cut`` (node index extended from), ``rule`` (0 end, 1 junction,
-        2 fit) and ``hit`` (S, 2), the point where the extension meets the
-        outline.
+    _End
     """
+    P, R, D, cum, n_nodes = paths.points, paths.radius, paths.degree, paths.cum, paths.n_nodes
     S, K = cum.shape
     total = cum[:, -1]
     k = np.arange(K)[None, :]
@@ -886,7 +988,7 @@ def extend_end(P, R, D, cum, n_nodes, margin, source, p: Params):
         cut = np.where(failed, fallback, cut)
         hit = np.where(failed[:, None], hit_f, hit)
         rule = np.where(failed, 2, rule)
-    return {"cut": cut, "rule": rule, "hit": hit}
+    return _End(cut, rule, hit)
 
 
 def _covered_end(P, R, cum, n_nodes, p: Params):
@@ -921,8 +1023,8 @@ def _opening_angle(P, R, cum, rows, cols):
     step = np.maximum(np.nan_to_num(R[rows, cols]), 1e-12)
     at = cum[rows, cols]
     node = P[rows, cols]
-    u = interp_along(cum, P, at - step, rows) - node
-    v = interp_along(cum, P, at + step, rows) - node
+    u = _interp_along(cum, P, at - step, rows) - node
+    v = _interp_along(cum, P, at + step, rows) - node
     cos = np.einsum("nd,nd->n", u, v) / np.maximum(
         np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1), 1e-300)
     return np.degrees(np.arccos(np.clip(cos, -1, 1)))
@@ -943,9 +1045,9 @@ def _corner_angle(P, R, cum, rows, cols):
     step = np.maximum(np.nan_to_num(R[rows, cols]), 1e-12)
     at = cum[rows, cols]
     node = P[rows, cols]
-    outer = interp_along(cum, P, at - step, rows)
-    inner = interp_along(cum, P, at + step, rows)
-    deeper = interp_along(cum, P, at + 2 * step, rows)
+    outer = _interp_along(cum, P, at - step, rows)
+    inner = _interp_along(cum, P, at + step, rows)
+    deeper = _interp_along(cum, P, at + 2 * step, rows)
 
     def heading(a, b):
         return np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0])
@@ -962,7 +1064,7 @@ def _extension(P, cum, cut, margin, source, share, n_fit=8):
     total = cum[:, -1]
     c0 = cum[np.arange(S), cut]
     at = c0[:, None] + np.linspace(0, 1, n_fit)[None, :] * (share * total)[:, None]
-    pts = interp_along(cum, P, at)
+    pts = _interp_along(cum, P, at)
     centred = pts - pts.mean(axis=1, keepdims=True)
     sxx, syy = (centred[..., 0] ** 2).sum(1), (centred[..., 1] ** 2).sum(1)
     sxy = (centred[..., 0] * centred[..., 1]).sum(1)
@@ -976,7 +1078,7 @@ def _extension(P, cum, cut, margin, source, share, n_fit=8):
     return origin + t[:, None] * direction, t
 
 
-VERTEX_SLACK = 1e-9  # share of a segment's length beyond its ends that still counts as a hit
+_VERTEX_SLACK = 1e-9  # share of a segment's length beyond its ends that still counts as a hit
 
 
 def _segments(a, b):
@@ -998,7 +1100,7 @@ def _ray_hits(origin, direction, segments):
         t = (wx * ey - wy * ex) / denom
         u = (wx * dy - wy * dx) / denom
     # a ray through a vertex must not slip between its two segments on rounding
-    t = np.where((t > 0) & (u >= -VERTEX_SLACK) & (u <= 1 + VERTEX_SLACK), t, np.inf)
+    t = np.where((t > 0) & (u >= -_VERTEX_SLACK) & (u <= 1 + _VERTEX_SLACK), t, np.inf)
     k = t.argmin(axis=1)
     t = t[np.arange(len(t)), k]
     return np.where(np.isfinite(t), t, 0.0), k
@@ -1008,17 +1110,17 @@ def _refine_hits(origin, direction, t, k, source):
     """Move each hit from the resampled ring onto the input outline: the ray
     is cast again against the input segments between the two resampled
     points around the hit."""
-    S, n = source["segment"].shape
-    lo = source["segment"][np.arange(S), k]
-    hi = source["segment"][np.arange(S), (k + 1) % n]
-    count, first = source["count"], source["first"]
+    S, n = source.segment.shape
+    lo = source.segment[np.arange(S), k]
+    hi = source.segment[np.arange(S), (k + 1) % n]
+    count, first = source.count, source.first
     span = (hi - lo) % count + 1
     j = np.arange(span.max())[None, :]
     seg = first[:, None] + (lo[:, None] - first[:, None] + j) % count[:, None]
     pad = j >= span[:, None]
     a, b = [], []
     for axis in (0, 1):
-        vertex, shift = source["vertices"][axis], source["origin"][:, axis, None]
+        vertex, shift = source.vertices[axis], source.origin[:, axis, None]
         a.append(np.where(pad, np.nan, vertex.take(seg) - shift))
         b.append(vertex.take(seg + 1) - shift)
     t_input, _ = _ray_hits(origin, direction, (a[0], a[1], b[0] - a[0], b[1] - a[1]))
@@ -1031,7 +1133,7 @@ def _refine_hits(origin, direction, t, k, source):
         pad = j >= count[missed, None]
         a, b = [], []
         for axis in (0, 1):
-            vertex, shift = source["vertices"][axis], source["origin"][missed, axis, None]
+            vertex, shift = source.vertices[axis], source.origin[missed, axis, None]
             a.append(np.where(pad, np.nan, vertex.take(seg) - shift))
             b.append(vertex.take(seg + 1) - shift)
         t_input[missed], _ = _ray_hits(origin[missed], direction[missed],
@@ -1042,19 +1144,19 @@ def _refine_hits(origin, direction, t, k, source):
 def _extended_path(P, n_nodes, ext_a, ext_b):
     """[hit_a, nodes cut_a .. last-cut_b, hit_b], padded by repeating hit_b."""
     S, K = P.shape[:2]
-    m = n_nodes - ext_a["cut"] - ext_b["cut"]
+    m = n_nodes - ext_a.cut - ext_b.cut
     j = np.arange(K + 2)[None, :]
-    src = np.clip(ext_a["cut"][:, None] + j - 1, 0, K - 1) + K * np.arange(S)[:, None]
+    src = np.clip(ext_a.cut[:, None] + j - 1, 0, K - 1) + K * np.arange(S)[:, None]
     out = P.reshape(S * K, 2).take(src, axis=0)
-    out[:, 0] = ext_a["hit"]
+    out[:, 0] = ext_a.hit
     tail = j >= (m[:, None] + 1)
-    return np.where(tail[..., None], ext_b["hit"][:, None, :], out)
+    return np.where(tail[..., None], ext_b.hit[:, None, :], out)
 
 
 def _resample_path(path, n):
     cum = _arclength(path)
     at = np.linspace(0, 1, n)[None, :] * cum[:, -1:]
-    return interp_along(cum, path, at)
+    return _interp_along(cum, path, at)
 
 
 @functools.cache
@@ -1075,7 +1177,7 @@ def _bezier_operator(n_in, n_out):
     return E @ control
 
 
-def smooth(path, p: Params, n_in=64):
+def _smooth(path, p: Params, n_in=64):
     """Fit a cubic Bézier curve to the extended path (step 5); its two ends
     stay exactly where the path meets the outline."""
     samples = _resample_path(path, n_in)
@@ -1089,7 +1191,7 @@ def _exteriors(polygons):
     return polygons
 
 
-END_TRIM = 1e-6  # share of an end segment left out of the containment test
+_END_TRIM = 1e-6  # share of an end segment left out of the containment test
 
 
 def _contained(world, outlines):
@@ -1097,8 +1199,8 @@ def _contained(world, outlines):
     the outline, where rounding puts them either side of it: the test leaves
     out the last millionth of each end segment."""
     trimmed = world.copy()
-    trimmed[:, 0] += END_TRIM * (world[:, 1] - world[:, 0])
-    trimmed[:, -1] += END_TRIM * (world[:, -2] - world[:, -1])
+    trimmed[:, 0] += _END_TRIM * (world[:, 1] - world[:, 0])
+    trimmed[:, -1] += _END_TRIM * (world[:, -2] - world[:, -1])
     S, m = world.shape[:2]
     lines = shapely.linestrings(trimmed.reshape(-1, 2), indices=np.repeat(np.arange(S), m))
     return shapely.contains(outlines, lines)
@@ -1109,7 +1211,7 @@ def _outside_vertices(world, outlines):
     leaves it."""
     S, m = world.shape[:2]
     a, b = world[:, :-1], world[:, 1:]
-    segments = np.stack([a + END_TRIM * (b - a), b + END_TRIM * (a - b)], axis=2)
+    segments = np.stack([a + _END_TRIM * (b - a), b + _END_TRIM * (a - b)], axis=2)
     pieces = shapely.linestrings(segments.reshape(-1, 2),
                                  indices=np.repeat(np.arange(S * (m - 1)), 2))
     leaves = ~shapely.contains(np.repeat(outlines, m - 1), pieces).reshape(S, m - 1)
@@ -1119,7 +1221,7 @@ def _outside_vertices(world, outlines):
     return bad
 
 
-def keep_inside(line, raw, origin, outlines, ok, p: Params, reaches=(2, 5, 12, None)):
+def _keep_inside(line, raw, origin, outlines, ok, p: Params, reaches=(2, 5, 12, None)):
     """Make each smoothed line lie inside its outline, ends on it.
 
     The least-squares Bézier curve of a path that runs close to a straight
@@ -1210,8 +1312,9 @@ def _clip_inside(line, outline):
     return shapely.LineString(xy[keep])
 
 
-def _orient(cum, R, n_nodes, p: Params):
+def _orient(paths, p: Params):
     """Mean inscribed diameters at both ends; the narrower end is the hinge."""
+    cum, R, n_nodes = paths.cum, paths.radius, paths.n_nodes
     total = cum[:, -1:]
     valid = np.arange(cum.shape[1])[None, :] < n_nodes[:, None]
     r = np.nan_to_num(R)
