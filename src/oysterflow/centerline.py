@@ -410,61 +410,106 @@ def _triangulate(rings):
     span = np.ptp(rings, axis=1).max(axis=1)
     # CDT loops forever or crashes on coordinates its super-triangle cannot hold
     usable = np.isfinite(span) & (span > 0) & (span < 1e100)
-    points, tris, shell, simple = [], [], [], []
+    points, tris, shell, simple, built = [], [], [], [], []
     for i in np.flatnonzero(usable).tolist():
-        res = _triangulate_ring(rings[i], edges)
+        # the Delaunay triangulation first: a resampled ring's segments are
+        # nearly always among its edges already, and then it is the CDT
+        t = _cdt(rings[i])
+        res = (rings[i], t.triangles_array(), True) if t is not None else _merged_cdt(rings[i],
+                                                                                      edges)
         if res is not None:
             points.append(res[0])
             tris.append(res[1])
             simple.append(res[2])
             shell.append(i)
-    return _assemble(points, tris, np.array(shell, dtype=np.int64), np.array(simple, dtype=bool),
-                     rings)
+            built.append(t)
+    table = _table(tris)
+    lacking = _lacks_segments(table, tris, simple, n)
+    for j in np.flatnonzero(lacking).tolist():
+        t = built[j]
+        try:
+            t.insert_edges(edges)
+        except RuntimeError:
+            tris[j] = tris[j][:0]
+            continue
+        if t.vertices_count() == n + 3:
+            tris[j] = t.triangles_array()
+        else:  # the ring crosses itself: CDT's flood fill tells inside from outside
+            t.erase_outer_triangles_and_holes()
+            v = t.vertices_array()
+            points[j], tris[j], simple[j] = np.c_[v["x"], v["y"]], t.triangles_array(), False
+    if lacking.any():
+        table = _table(tris)
+    return _assemble(points, tris, table, np.array(shell, dtype=np.int64),
+                     np.array(simple, dtype=bool), rings)
 
 
-def _triangulate_ring(ring, edges):
-    """CDT of one ring: its points, CDT's triangle table, and whether that
-    table still holds the triangles outside the ring (see
-    :func:`_triangulate`); None if CDT cannot _triangulate it."""
-    t = _cdt(ring, edges)
-    if t is not None and t.vertices_count() == len(ring) + 3:
-        return ring, t.triangles_array(), True
+def _table(tris):
+    """CDT's triangle records (three corners, three neighbours each) laid end
+    to end as six uint32 rows."""
+    if not tris:
+        return np.zeros((6, 0), dtype=np.uint32)
+    return np.concatenate([t.view(np.uint32).reshape(-1, 6) for t in tris]).T.copy()
+
+
+def _lacks_segments(table, tris, simple, n):
+    """Whether each simple ring's Delaunay triangulation (``table``, see
+    :func:`_table`) lacks one of the ring's ``n`` segments among its edges
+    (then they are inserted as constraints). Every edge of the triangulation,
+    super-triangle included, borders two triangles, so the segments are all
+    there exactly when ``2 n`` triangle sides join two ring neighbours."""
+    sizes = np.array([len(t) for t in tris], dtype=np.int64)
+    if not sizes.sum():
+        return np.zeros(len(tris), dtype=bool)
+    p, q, r = table[:3].astype(np.int64)
+    sides = np.zeros(len(p), dtype=np.int64)
+    for a, b in ((p, q), (q, r), (r, p)):
+        gap = np.abs(a - b)
+        # ring vertex i is CDT's vertex i + 3, after the super-triangle's
+        sides += ((gap == 1) | (gap == n - 1)) & (np.minimum(a, b) >= 3)
+    starts = np.cumsum(sizes) - sizes
+    count = np.add.reduceat(sides, np.minimum(starts, len(sides) - 1)) * (sizes > 0)
+    return np.asarray(simple, dtype=bool) & (count != 2 * n)
+
+
+def _merged_cdt(ring, edges):
+    """CDT of a ring with a point repeated (a ring touching itself): the
+    copies are merged, the ring's segments kept as constraints and CDT's
+    flood fill tells inside from outside. Returns the points, CDT's triangle
+    table and False (no triangles outside left in it), or None."""
+    ring, index = np.unique(ring, axis=0, return_inverse=True)
+    edges = index.reshape(-1)[edges]
+    t = _cdt(ring, edges[edges[:, 0] != edges[:, 1]].astype(np.uintc))
     if t is None:
-        # a point repeated (a ring touching itself): merged, its edges kept
-        ring, index = np.unique(ring, axis=0, return_inverse=True)
-        edges = index.reshape(-1)[edges]
-        t = _cdt(ring, edges[edges[:, 0] != edges[:, 1]].astype(np.uintc))
-        if t is None:
-            return None
+        return None
     t.erase_outer_triangles_and_holes()
     v = t.vertices_array()
     return np.c_[v["x"], v["y"]], t.triangles_array(), False
 
 
-def _cdt(ring, edges):
-    """CDT's triangulation of the points ``ring`` with the constraint
-    ``edges``, crossings split; None where CDT refuses them (repeated
+def _cdt(ring, edges=None):
+    """CDT's triangulation of the points ``ring`` (with the constraint
+    ``edges``, crossings split); None where CDT refuses them (repeated
     points)."""
     t = cdt.Triangulation(cdt.VertexInsertionOrder.AUTO,
                           cdt.IntersectingConstraintEdges.TRY_RESOLVE, 0.0)
     try:
         t.insert_vertices(ring)
-        t.insert_edges(edges)
+        if edges is not None:
+            t.insert_edges(edges)
     except RuntimeError:
         return None
     return t
 
 
-def _assemble(points, tris, shell, simple, rings):
-    """The triangles inside each ring, from CDT's output, with global indices
-    (see :func:`_triangulate`)."""
+def _assemble(points, tris, table, shell, simple, rings):
+    """The triangles inside each ring, from CDT's output (``tris`` and their
+    :func:`_table`), with global indices (see :func:`_triangulate`)."""
     n_all = np.array([len(t) for t in tris], dtype=np.int64)
     if not n_all.sum():
         empty = np.zeros((0, 3), dtype=np.int64)
         none = np.zeros(0, dtype=np.int64)
         return _Triangles(np.zeros((0, 2)), empty, empty, none, none, none, none)
-    # each record holds three corners and three neighbours: plain columns
-    table = np.concatenate([t.view(np.uint32).reshape(-1, 6) for t in tris]).T.copy()
     # CDT's triangles turn anticlockwise: a simple ring's triangle is inside
     # when its corners come in ring order (cyclically increasing) on an
     # anticlockwise ring, in reverse order on a clockwise one
