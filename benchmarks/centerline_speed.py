@@ -8,8 +8,9 @@ Prints, in one run on the same generated outlines:
   ``--threads`` threads (runs alternated, best of ``--repeat``), and the ratio;
 - where pygeoops is installed (``pip install .[bench]``), ms per shell of
   ``pygeoops.centerline(extend=True, simplifytolerance=0)`` in process on a
-  sample of the same shells, and how many times longer that is than the
-  command's whole process per shell.
+  sample of the same shells, timed between the command's runs (best of
+  ``--repeat``), and how many times longer that is than the command's whole
+  process per shell.
 
 ``--mix reef`` draws the reef mix of :func:`oysterflow.synth.random_shell_params`
 (point-picked and freehand outlines) with a fifth of wide curved shells;
@@ -82,17 +83,26 @@ def main():
     ours = min(timed(lambda: centerlines(shells)) for _ in range(args.repeat)) / len(shells)
     print(f"oysterflow.centerline: {ours * 1e3:.3f} ms per shell (in process, one thread)")
 
+    try:
+        import pygeoops
+    except ImportError:
+        pygeoops = None
+    sample = shells[: args.sample]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-    walls = {1: [], args.threads: []}
+    walls, theirs = {1: [], args.threads: []}, []
     with tempfile.TemporaryDirectory() as tmp:
         gpkg = Path(tmp) / "outlines.gpkg"
         write_vector(gpkg, shells, {"shell_id": np.arange(1, len(shells) + 1)}, crs="EPSG:25833")
         for _ in range(args.repeat):
-            for threads in walls:  # alternated: the machine's speed drifts
+            # alternated, pygeoops too: the machine's speed drifts
+            for threads in walls:
                 cmd = [sys.executable, "-m", "oysterflow", "centerlines", str(gpkg), "-o",
                        str(Path(tmp) / "lines.parquet"), "-q", "--threads", str(threads)]
                 walls[threads].append(timed(lambda c=cmd: subprocess.run(
                     c, check=True, env=env, capture_output=True)))
+            if pygeoops is not None:
+                theirs.append(timed(lambda: [pygeoops.centerline(
+                    s, extend=True, simplifytolerance=0) for s in sample]) / len(sample))
     best = {k: min(v) for k, v in walls.items()}
     for threads, wall in best.items():
         print(f"oysterflow centerlines --threads {threads}, GeoPackage -> GeoParquet: "
@@ -102,16 +112,13 @@ def main():
     print(f"threads: --threads {args.threads} is {best[1] / best[args.threads]:.2f}x faster "
           "than --threads 1")
 
-    try:
-        import pygeoops
-    except ImportError:
+    if pygeoops is None:
         print("pygeoops not installed (pip install '.[bench]'): no ratio")
         return
-    sample = shells[: args.sample]
-    theirs = timed(lambda: [pygeoops.centerline(s, extend=True, simplifytolerance=0)
-                            for s in sample]) / len(sample)
-    print(f"pygeoops.centerline(extend=True, simplifytolerance=0): {theirs * 1e3:.2f} ms per "
-          f"shell in process ({len(sample)} shells)")
+    print(f"pygeoops.centerline(extend=True, simplifytolerance=0): {min(theirs) * 1e3:.2f} ms per "
+          f"shell in process ({len(sample)} shells; runs: "
+          + ", ".join(f"{t * 1e3:.2f}" for t in theirs) + ")")
+    theirs = min(theirs)
     for threads, wall in best.items():
         print(f"ratio: pygeoops in process / the whole command on {threads} thread(s): "
               f"{theirs / (wall / len(shells)):.0f}x")
