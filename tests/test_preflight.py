@@ -92,7 +92,7 @@ def assert_refused_before_any_job(workdir, out, *words):
 def test_own_outlines_skip_the_demos_reference_and_generate_no_demo(user_dir):
     out = dry_run(user_dir, *OWN)
     assert "evaluate" not in jobs(out) and "demo" not in jobs(out)
-    assert {"tiles", "tile_points", "tile", "merge", "plots"} <= jobs(out)
+    assert {"tiles", "partition", "tile", "merge", "plots"} <= jobs(out)
     assert out.count("no evaluation") == 1
     assert "demo/" not in out.replace("demo/reference.gpkg", "")
     assert not (user_dir / "demo").exists()

@@ -156,6 +156,6 @@ def test_copc_end_to_end_through_the_workflow_with_transform(tmp_path):
     proc, out = run_workflow(tmp_path, name, OREGON, "--cores", "2", SHELLS,
                              "--config", "points_crs=transform")
     assert proc.returncode == 0, out[-3000:]
-    assert "tile_points" not in out and "rule tile:" in out
+    assert "rule partition:" not in out and "rule tile:" in out
     assert_rows(tmp_path, out)
     assert (tmp_path / "results" / "reef_summary.csv").stat().st_size > 0

@@ -20,7 +20,7 @@ from oysterflow.pointcloud import CRS_MODES, progress
 
 AUTO_FIELDS = ("overlap", "convexity")
 CENTERLINE_COLUMNS = ("length_2d", "area", "max_width", "hinge_width", "distal_width",
-                      "n_branches", "hinge_rule", "distal_rule")
+                      "n_branches", "hinge_rule", "distal_rule", "line_corrected")
 
 
 def add_tile_arguments(parser, points: bool = True):
