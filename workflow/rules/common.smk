@@ -384,9 +384,16 @@ def plot_inputs(wildcards):
     return inputs
 
 
+# Each figure's caption, found at parse time relative to this file, wherever
+# the workflow is deployed from (source_path fetches it for a module).
+CAPTIONS = {
+    name: workflow.source_path(f"../report/{name}.rst") for name in FIGURES + ["buffer_accuracy"]
+}
+
+
 def figure_caption(wildcards):
     """A figure's report caption (report(caption=...) takes no wildcards)."""
-    with open(os.path.join(workflow.basedir, "workflow", "report", f"{wildcards.figure}.rst")) as f:
+    with open(CAPTIONS[wildcards.figure]) as f:
         return f.read()
 
 
