@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from oysterflow.errors import OysterflowError
 
-CLEANING_MODES = ("poisson", "outlier", "none")
+CLEANING_MODES = ("surface", "poisson", "outlier", "none")
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,8 @@ class Cleaning:
     depth: int = 7
     density_quantile: float = 0.05
     max_shift: float = 0.005
+    fit_radius: float = 0.005
+    fit_degree: int = 1
 
     def __post_init__(self):
         if self.mode not in CLEANING_MODES:

@@ -27,6 +27,9 @@ from scipy.spatial import cKDTree
 
 from oysterflow.clean import FAST_BUILD, Cleaning, OutlierTest, clean
 from oysterflow.clip import CellIndex
+from oysterflow.surface import fit_heights
+
+RADIUS_TO_EDGE = 0.7  # largest fit radius, as a share of the node's distance to the outline
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,11 @@ class Lifting:
         Nodes in the running median (odd).
     min_points : int
         Fewer clipped points than this gives ``failed:no_points``.
+    rim : float
+        Nodes closer than this to the outline (the line's two ends) are not
+        measured: there the nearest points lie on the rim or beside the
+        crest, and the line would dip or rise at its tips; their height
+        follows the slope of the measured nodes next to them.
     """
 
     step: float = 0.01
@@ -53,6 +61,7 @@ class Lifting:
     jump: float = 0.01
     window: int = 5
     min_points: int = 10
+    rim: float = 0.002
 
 
 def densify(line, step: float) -> np.ndarray:
@@ -82,7 +91,8 @@ def height_jumps(z: np.ndarray, jump: float = 0.01, window: int = 5) -> np.ndarr
     return np.abs(z - median_filter(z, size=min(window, len(z)), mode="nearest")) > jump
 
 
-def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None):
+def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None,
+              fit: Cleaning | None = None, outline=None):
     """Lift one 2D central line onto a shell's (cleaned) points.
 
     Parameters
@@ -96,6 +106,16 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
         Over ``xyz``: each node then takes the nearest *inlier*, and only the
         candidates near the nodes are tested (the same result as removing the
         outliers first, for a fraction of the cost).
+    fit : oysterflow.clean.Cleaning, optional
+        With mode ``surface``: each node takes the height of a robust local
+        surface fit (:func:`oysterflow.surface.fit_heights`) through the
+        points within ``fit.fit_radius`` (less near the outline: at most
+        ``RADIUS_TO_EDGE`` times the node's distance to it); a node with too
+        few of them takes the nearest point within ``corridor`` as without
+        ``fit``.
+    outline : shapely.Polygon, optional
+        The shell's outline: nodes within ``lifting.rim`` of it are not
+        measured (their height is extrapolated from the measured nodes).
 
     Returns
     -------
@@ -125,19 +145,46 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
     else:
         distance, nearest = _nearest_inliers(plan, nodes, outliers, lifting.corridor)
     covered = distance <= lifting.corridor
-    measured, z = np.flatnonzero(covered), xyz[nearest[covered], 2]
+    z = xyz[nearest, 2]
+    edge = (np.full(len(nodes), np.inf) if outline is None
+            else shapely.distance(outline.boundary, shapely.points(nodes)))
+    if fit is not None:
+        # The fit's disc shrinks near the outline, where the surface bends to the rim.
+        radius = np.clip(RADIUS_TO_EDGE * edge, fit.fit_radius / 8, fit.fit_radius)
+        fitted, _ = fit_heights(nodes, xyz, plan, radius, fit.fit_degree)
+        z = np.where(np.isnan(fitted), z, fitted)
+        covered |= ~np.isnan(fitted)
+    covered &= edge >= lifting.rim
+    measured, z = np.flatnonzero(covered), z[covered]
     jumps = height_jumps(z, lifting.jump, lifting.window)
     measured, z = measured[~jumps], z[~jumps]
     if len(measured) < 2:
         return None, len(measured), int(jumps.sum()), np.nan
-    # A dropped node is bridged by its neighbours: its height is interpolated
-    # along the line, and held level beyond the last measured node, so the 3D
-    # line keeps the 2D line's ends on the outline.
     along = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(nodes, axis=0), axis=1))]
-    xyz_line = np.c_[nodes, np.interp(along, along[measured], z)]
+    xyz_line = np.c_[nodes, bridge(along, along[measured], z)]
     steps = np.diff(xyz_line, axis=0)
     return (shapely.LineString(xyz_line), len(measured), int(jumps.sum()),
             float(np.linalg.norm(steps, axis=1).sum()))
+
+
+def bridge(along: np.ndarray, at: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Heights at every node from those measured at ``at`` (m along the line).
+
+    Between measured nodes the height is interpolated; beyond the first and
+    the last it follows the slope of the end segment, so the 3D line keeps
+    the 2D line's ends on the outline and an arched shell keeps its descent.
+
+    Examples
+    --------
+    >>> bridge(np.arange(5.0), np.array([1.0, 2.0, 3.0]), np.array([1.0, 3.0, 2.0])).tolist()
+    [-1.0, 1.0, 3.0, 2.0, 1.0]
+    """
+    out = np.interp(along, at, z)
+    if len(at) >= 2:
+        head, tail = along < at[0], along > at[-1]
+        out[head] = z[0] + (along[head] - at[0]) * (z[1] - z[0]) / (at[1] - at[0])
+        out[tail] = z[-1] + (along[tail] - at[-1]) * (z[-1] - z[-2]) / (at[-1] - at[-2])
+    return out
 
 
 def _nearest_inliers(plan, nodes, outliers, reach: float, candidates: int = 8):
@@ -168,7 +215,7 @@ def _nearest_inliers(plan, nodes, outliers, reach: float, candidates: int = 8):
     gap = np.hypot(*(plan.data[near] - nodes[owner]).T)
     first = np.lexsort((gap, owner))
     owner, near, gap = owner[first], near[first], gap[first]
-    lead = np.r_[True, owner[1:] != owner[:-1]]
+    lead = np.r_[True, owner[1:] != owner[:-1]][:len(owner)]  # no inlier left: none
     distance[owner[lead]], nearest[owner[lead]] = gap[lead], near[lead]
     return distance, nearest
 
@@ -257,9 +304,11 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
             continue
         if cleaning.mode == "outlier":  # test only the points near the nodes
             outliers = OutlierTest(strip, cleaning.k, cleaning.std_ratio)
-            lifted = lift_line(line, strip, lifting, outliers)
+            lifted = lift_line(line, strip, lifting, outliers, outline=outline)
+        elif cleaning.mode == "surface":  # the robust fit rejects the flying points itself
+            lifted = lift_line(line, strip, lifting, fit=cleaning, outline=outline)
         else:
-            lifted = lift_line(line, clean(strip, cleaning), lifting)
+            lifted = lift_line(line, clean(strip, cleaning), lifting, outline=outline)
         geometry, out["n_nodes"][i], out["n_jumps"][i], out["length_3d"][i] = lifted
         out["geometry"][i] = geometry
         out["status"][i] = "ok" if geometry is not None else "failed:too_few_nodes"

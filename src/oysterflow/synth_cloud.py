@@ -245,3 +245,63 @@ def write_cloud(scene: ReefScene, paths, density: float = 20.0, seed: int = 0,
         for w in writers:
             w.close()
     return total
+
+
+def sample_cloud(scene: ReefScene, density: float = 20.0, seed: int = 0,
+                 noise: float = 0.0005, outlier_share: float = 0.001, scanners=None,
+                 margin: float = 0.02, cell: float = 0.05) -> np.ndarray:
+    """Sample the scene around its shells, in memory (for tests and benchmarks).
+
+    Points are uniform in plan at ``density`` over the ``cell``-sized squares
+    that come within ``margin`` of an outline, so a reef of a few hundred
+    shells costs a few million points even at 150 points/cm².
+
+    Parameters
+    ----------
+    scene : ReefScene
+    density : float
+        Points per cm² in plan.
+    seed : int
+    noise : float
+        Standard deviation of the range noise, m.
+    outlier_share : float
+        Share of points moved 2-10 cm up or down (flying points).
+    scanners : ndarray, shape (k, 3), optional
+        Scanner positions, m. Without them the noise is in Z; with them
+        (TLS-like) each point is seen from one scanner at random, as in
+        merged scans, and its noise is along that scanner's beam, so a low
+        beam moves the point mostly in plan.
+    margin, cell : float
+        m.
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+
+    Examples
+    --------
+    >>> from oysterflow.synth import reef
+    >>> scene = ReefScene(reef(3, seed=2), seed=2)
+    >>> xyz = sample_cloud(scene, density=5, seed=2)
+    >>> xyz.shape[1], bool(len(xyz) > 1000)
+    (3, True)
+    """
+    rng = np.random.default_rng([seed, 11])
+    outlines = shapely.buffer(scene.reef["outline"], margin)
+    xmin, ymin, xmax, ymax = shapely.total_bounds(outlines)
+    gx, gy = np.meshgrid(np.arange(xmin, xmax, cell), np.arange(ymin, ymax, cell))
+    boxes = shapely.box(gx.ravel(), gy.ravel(), gx.ravel() + cell, gy.ravel() + cell)
+    used = np.unique(shapely.STRtree(boxes).query(outlines, predicate="intersects")[1])
+    corner = np.c_[gx.ravel(), gy.ravel()][used]
+    per_cell = rng.poisson(density * 1e4 * cell * cell, len(corner))
+    xy = np.repeat(corner, per_cell, axis=0) + rng.uniform(0, cell, (per_cell.sum(), 2))
+    xyz = np.c_[xy, scene.z(xy)]
+    n = len(xyz)
+    if scanners is None:
+        xyz[:, 2] += rng.normal(0.0, noise, n)
+    else:
+        beam = xyz - np.asarray(scanners, dtype=float)[rng.integers(0, len(scanners), n)]
+        xyz += beam / np.linalg.norm(beam, axis=1)[:, None] * rng.normal(0.0, noise, n)[:, None]
+    flying = rng.random(n) < outlier_share
+    xyz[flying, 2] += rng.choice([-1, 1], flying.sum()) * rng.uniform(0.02, 0.1, flying.sum())
+    return xyz
