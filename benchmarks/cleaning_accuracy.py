@@ -16,7 +16,6 @@ Run: ``.venv/bin/python benchmarks/cleaning_accuracy.py [--n-shells 300]
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
@@ -31,7 +30,7 @@ METHODS = {
     "outlier": Cleaning("outlier"),
     "surface": Cleaning("surface"),
     "surface-quadric": Cleaning("surface", fit_degree=2, fit_radius=0.007),
-    "poisson": Cleaning("poisson"),
+    "poisson": Cleaning("poisson", cell=0.006),
 }
 
 
@@ -50,6 +49,15 @@ def scene_of(kind: str, n_shells: int, seed: int):
                         [xmax + 1, ymax + 1]])
     scanners = np.c_[corners, bed(corners[:, 0], corners[:, 1]) + 1.6]
     return scene, scanners
+
+
+def cpu() -> float:
+    """CPU seconds of this process and its finished children (the Poisson worker)."""
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def errors(out, truth):
@@ -77,9 +85,9 @@ def main():
             xyz = sample_cloud(scene, density, seed=args.seed, scanners=scanners)
             cost = {}
             for name in ["outlier"] + [m for m in args.methods if m != "outlier"]:
-                t0 = time.process_time()
+                t0 = cpu()
                 out = lift_shells(xyz, scene.reef["outline"], lines, METHODS[name])
-                cost[name] = (time.process_time() - t0) / len(lines)
+                cost[name] = (cpu() - t0) / len(lines)
                 if name not in args.methods:
                     continue
                 rel, keep = errors(out, truth)

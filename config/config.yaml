@@ -27,18 +27,22 @@ centerline:                       # the 2D central line (paper, section 2.3); de
   prune_ratio: 1.0                # side branches shorter than this many inscribed radii are pruned
 
 cleaning:
-  method: outlier                 # poisson | outlier | none
+  method: surface                 # surface | poisson | outlier | none
   outlier_neighbors: 8
   outlier_std: 2.0
-  poisson_depth: 8
+  poisson_depth: 8                # largest depth; the depth follows poisson_cell
   poisson_trim: 0.05
   poisson_max_shift: 0.005        # m
+  poisson_cell: 0.005             # m, target size of the finest Poisson cells
+  fit_radius: 0.005               # m, plan radius of the local surface fit at a node
+  fit_degree: 1                   # 1 = plane, 2 = quadric
 
 lift:
   step: 0.01                      # m between central line nodes
   corridor: 0.01                  # m, half-width of the strip of points used
   jump: 0.01                      # m, height jump that drops a node
   min_points: 10
+  rim: 0.002                      # m, nodes this close to the outline are extrapolated
 
 metrics:
   overlap_field: overlap          # outline field with the overlap level 0-3 (null: none)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import shapely
 
-from oysterflow.clean import Cleaning
+from oysterflow.clean import Cleaning, OutlierTest
 from oysterflow.lift import Lifting, densify, height_jumps, lift_line, lift_shells
 
 
@@ -104,3 +104,69 @@ def test_the_lift_does_not_depend_on_the_order_of_the_points():
     lengths = [r["length_3d"][0] for r in runs]
     assert lengths[0] == lengths[1] == lengths[2]
     assert runs[0]["geometry"][0].equals_exact(runs[1]["geometry"][0], 0)
+
+
+def lens(length=0.2, half_width=0.03, n=200):
+    """An elliptic outline along x whose tips are the ends of its central line."""
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return shapely.Polygon(np.c_[length / 2 * (1 + np.cos(t)), half_width * np.sin(t)])
+
+
+def ridge_points(outline, density=20, noise=0.0, seed=0, relief=0.005):
+    """A convex-up shell on a 1:5 slope, profiled as :class:`oysterflow.synth_cloud.ShellSurface`:
+    the crest (y = 0) stands ``relief`` above the rim up to the tips, where the outline
+    closes in on it from both sides."""
+    rng = np.random.default_rng(seed)
+    xmin, ymin, xmax, ymax = outline.bounds
+    n = int(density * 1e4 * (xmax - xmin) * (ymax - ymin))
+    xy = rng.uniform([xmin, ymin], [xmax, ymax], (n, 2))
+    xy = xy[shapely.contains_xy(outline, xy[:, 0], xy[:, 1])]
+    edge = shapely.distance(outline.boundary, shapely.points(xy))
+    u = np.abs(xy[:, 1]) / (np.abs(xy[:, 1]) + edge)
+    z = 0.2 * xy[:, 0] + relief * (1 - u**2)
+    return np.c_[xy, z + rng.normal(0, noise, len(xy))]
+
+
+def test_the_tips_on_the_outline_are_extrapolated_not_dipped():
+    outline, line = lens(), shapely.LineString([(0, 0), (0.2, 0)])
+    true = 0.2 * np.hypot(1, 0.2)
+    error = np.array([[lift_line(line, ridge_points(outline, seed=seed), Lifting(rim=rim),
+                                 outline=outline)[3] - true for rim in (0.0, 0.002)]
+                      for seed in range(12)])
+    # The end nodes take points beside the crest: the line dips at its tips.
+    assert error[:, 0].mean() > 2e-4 and np.abs(error[:, 0]).max() > 8e-4
+    assert abs(error[:, 1].mean()) < 0.4 * error[:, 0].mean()
+    assert np.abs(error[:, 1]).max() < 0.4 * np.abs(error[:, 0]).max()
+
+
+def test_the_surface_fit_removes_the_noise_bias_of_the_nearest_point():
+    outline, line = lens(half_width=0.04), shapely.LineString([(0, 0), (0.2, 0)])
+    true = 0.2 * np.hypot(1, 0.2)
+    nearest, fitted = [], []
+    for seed in range(4):
+        pts = ridge_points(outline, noise=0.0005, seed=seed)
+        pts[seed::97, 2] += 0.05                         # flying points
+        outliers = OutlierTest(pts)
+        nearest.append(lift_line(line, pts, Lifting(), outliers, outline=outline)[3] - true)
+        fitted.append(lift_line(line, pts, Lifting(), outliers, Cleaning("surface"),
+                                outline=outline)[3] - true)
+    # Noise lengthens a line of nearest points; the fit's heights are much less noisy.
+    assert np.mean(nearest) > 2e-4
+    assert abs(np.mean(fitted)) < 0.3 * np.mean(nearest)
+
+
+def test_fit_heights_on_a_noisy_plane_and_with_too_few_points():
+    from scipy.spatial import cKDTree
+
+    from oysterflow.surface import fit_heights
+
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(0, 0.1, (2000, 2))
+    pts = np.c_[xy, 0.3 * xy[:, 0] - 0.1 * xy[:, 1] + rng.normal(0, 0.0005, 2000)]
+    nodes = rng.uniform(0.02, 0.08, (50, 2))
+    for degree in (1, 2):
+        z, n = fit_heights(nodes, pts, cKDTree(pts[:, :2]), 0.005, degree)
+        error = z - (0.3 * nodes[:, 0] - 0.1 * nodes[:, 1])
+        assert np.sqrt(np.mean(error**2)) < 0.3 * 0.0005 * (1 + degree) and (n > 6).all()
+    z, n = fit_heights(np.array([[0.5, 0.5]]), pts, cKDTree(pts[:, :2]), 0.005)
+    assert np.isnan(z[0]) and n[0] == 0

@@ -2,7 +2,13 @@
 
 The paper (section 2.2) removed outliers and filtered the scan noise with
 Poisson surface reconstruction (Kazhdan et al. 2006), whose implicit
-averaging also merges the overlapping scans. Three modes:
+averaging also merges the overlapping scans. Four modes; the lift
+(:func:`oysterflow.lift.lift_shells`) reads ``surface`` and ``poisson``
+as heights at its nodes, :func:`clean` gives cleaned points:
+
+``surface``
+    a robust local surface fit at each node of the central line
+    (:mod:`oysterflow.surface`); :func:`clean` leaves the points as they are;
 
 ``none``
     the points as scanned;
@@ -13,8 +19,11 @@ averaging also merges the overlapping scans. Three modes:
     spread estimated on a regular sample of at most 500 points);
 ``poisson``
     outlier removal, then a Poisson surface (open3d) trimmed where its
-    density of supporting points is low, and every kept point projected onto
-    it; points that would move more than ``max_shift`` are dropped.
+    density of supporting points is low; the lift reads its height at the
+    nodes (:func:`poisson_heights`, run in a separate process by
+    :class:`Worker` so a crash of the native code costs one shell, not the
+    tile job); :func:`clean` projects every kept point onto it and drops
+    those that would move more than ``max_shift``.
 """
 
 from __future__ import annotations
@@ -35,25 +44,37 @@ class Cleaning:
 
     Attributes
     ----------
-    mode : {"poisson", "outlier", "none"}
+    mode : {"surface", "poisson", "outlier", "none"}
     k : int
         Neighbours for the outlier statistics.
     std_ratio : float
         Outlier threshold in standard deviations of the mean kNN distance.
     depth : int
-        Octree depth of the Poisson reconstruction (2**depth cells across).
+        Largest octree depth of the Poisson reconstruction (2**depth cells
+        across the points' extent).
+    cell : float
+        Target size of the Poisson octree's finest cells, m: the depth is
+        chosen from the strip's extent (:func:`poisson_depth`), so the
+        surface averages the noise over a few millimetres whatever the
+        shell's size.
     density_quantile : float
         Share of the least-supported Poisson vertices trimmed away.
     max_shift : float
         Largest move of a point onto the Poisson surface, m.
+    fit_radius : float
+        Plan radius of the points of the local surface fit at a node (mode
+        ``surface``, :func:`oysterflow.surface.fit_heights`), m.
+    fit_degree : {1, 2}
+        Plane or quadric.
     """
 
-    mode: str = "outlier"
+    mode: str = "surface"
     k: int = 8
     std_ratio: float = 2.0
-    depth: int = 7
+    depth: int = 8
     density_quantile: float = 0.05
     max_shift: float = 0.005
+    cell: float = 0.005
     fit_radius: float = 0.005
     fit_degree: int = 1
 
@@ -61,6 +82,9 @@ class Cleaning:
         if self.mode not in CLEANING_MODES:
             raise OysterflowError(f"cleaning must be one of {CLEANING_MODES}, "
                                   f"not {self.mode!r}")
+        if self.fit_degree not in (1, 2) or not self.fit_radius > 0 or not self.cell > 0:
+            raise OysterflowError("fit_degree must be 1 or 2, fit_radius and the Poisson "
+                                  "cell positive")
 
 
 STATS_SAMPLE = 500  # points that estimate the mean and spread of kNN distances
@@ -130,12 +154,28 @@ def remove_outliers(xyz: np.ndarray, k: int = 8, std_ratio: float = 2.0) -> np.n
     return OutlierTest(xyz, k, std_ratio).inliers()
 
 
+def poisson_depth(extent: float, cell: float, max_depth: int) -> int:
+    """Octree depth whose finest cells are nearest ``cell`` (m) over ``extent`` (m).
+
+    open3d fits the octree to a cube 1.1 times the points' largest extent.
+
+    Examples
+    --------
+    >>> poisson_depth(0.15, 0.005, 8), poisson_depth(0.15, 0.001, 8), poisson_depth(0.01, 0.005, 8)
+    (5, 7, 3)
+    """
+    depth = int(np.round(np.log2(max(1.1 * extent / cell, 1.0))))
+    return int(np.clip(depth, 3, max_depth))
+
+
 def poisson_surface(xyz: np.ndarray, depth: int = 7, density_quantile: float = 0.05,
                     k_normals: int = 16):
     """Poisson surface (Kazhdan et al. 2006) through the points, low-density parts trimmed.
 
     Normals are estimated from ``k_normals`` neighbours and turned upwards
-    (+z): a reef scan sees the shells from above.
+    (+z): a reef scan sees the shells from above. The reconstruction runs on
+    one thread: open3d's multi-threaded Poisson crashes now and then
+    (a data race; Open3D issue 6828), and the tile jobs run side by side anyway.
 
     Returns
     -------
@@ -148,10 +188,18 @@ def poisson_surface(xyz: np.ndarray, depth: int = 7, density_quantile: float = 0
     cloud.orient_normals_to_align_with_direction(np.array([0.0, 0.0, 1.0]))
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-            cloud, depth=depth, linear_fit=False)
+            cloud, depth=depth, linear_fit=False, n_threads=1)
     density = np.asarray(density)
     mesh.remove_vertices_by_mask(density < np.quantile(density, density_quantile))
     return mesh
+
+
+def _scene(mesh):
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    return scene
 
 
 def project_to_surface(mesh, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -162,11 +210,134 @@ def project_to_surface(mesh, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     import open3d as o3d
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
     query = o3d.core.Tensor(xyz.astype(np.float32))
-    closest = scene.compute_closest_points(query)["points"].numpy().astype(np.float64)
+    closest = _scene(mesh).compute_closest_points(query)["points"].numpy().astype(np.float64)
     return closest, np.linalg.norm(closest - xyz, axis=1)
+
+
+def surface_heights(mesh, start: np.ndarray, reach: float) -> np.ndarray:
+    """Height of ``mesh`` straight above or below each of ``start`` (n, 3), m.
+
+    A vertical ray goes up and one down from each start; the nearer hit within
+    ``reach`` wins (NaN where neither hits), so a node takes the sheet of the
+    surface through its own points, not a fold of the closed Poisson surface.
+    Coordinates near the origin, as for :func:`project_to_surface`.
+    """
+    import open3d as o3d
+
+    rays = np.zeros((2 * len(start), 6), dtype=np.float32)
+    rays[:, :3] = np.r_[start, start]
+    rays[:len(start), 5], rays[len(start):, 5] = 1.0, -1.0
+    hit = _scene(mesh).cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(2, -1)
+    up = hit[0] <= hit[1]
+    t = np.where(up, hit[0], hit[1]).astype(np.float64)
+    z = start[:, 2] + np.where(up, t, -t)
+    return np.where(t <= reach, z, np.nan)
+
+
+def poisson_heights(nodes: np.ndarray, xyz: np.ndarray, cleaning: Cleaning,
+                    start: np.ndarray | None = None) -> np.ndarray:
+    """Heights of the Poisson surface through a strip's points at the lift's nodes.
+
+    Outlier removal, then a Poisson surface (:func:`poisson_surface`) at the
+    depth whose cells are nearest ``cleaning.cell`` over the strip's extent
+    (capped at ``cleaning.depth``), read by vertical rays at the nodes
+    (:func:`surface_heights`, within ``cleaning.max_shift`` of ``start``).
+
+    Parameters
+    ----------
+    nodes : ndarray, shape (m, 2)
+        m.
+    xyz : ndarray, shape (n, 3)
+        The strip's points, m.
+    cleaning : Cleaning
+    start : ndarray, shape (m,), optional
+        A height near the surface at each node (e.g. the nearest point's);
+        by default the strip's median height.
+
+    Returns
+    -------
+    ndarray, shape (m,)
+        m; NaN where the surface is not within ``max_shift`` (or the strip
+        has fewer than ``4 k`` inliers).
+    """
+    xyz = xyz[remove_outliers(xyz, cleaning.k, cleaning.std_ratio)]
+    if len(xyz) < 4 * cleaning.k:
+        return np.full(len(nodes), np.nan)
+    # Poisson works in a unit cube: centre the points so float precision is kept.
+    centre = xyz.mean(axis=0)
+    local = xyz - centre
+    extent = float(np.ptp(local, axis=0).max())
+    mesh = poisson_surface(local, poisson_depth(extent, cleaning.cell, cleaning.depth),
+                           cleaning.density_quantile)
+    if len(mesh.triangles) == 0:
+        return np.full(len(nodes), np.nan)
+    z0 = np.full(len(nodes), np.median(xyz[:, 2])) if start is None else start
+    origin = np.c_[nodes - centre[:2], z0 - centre[2]]
+    return surface_heights(mesh, origin, cleaning.max_shift) + centre[2]
+
+
+class NativeCrash(RuntimeError):
+    """The worker process of a native call died (e.g. a segmentation fault)."""
+
+
+def _quiet():
+    """Send this process's standard output and error to /dev/null."""
+    import os
+
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    os.dup2(null, 2)
+
+
+class Worker:
+    """Calls ``target`` in a separate process, so a crash of native code is caught.
+
+    One process (started on first use, by ``spawn``: no state inherited
+    from threads of the parent) serves the calls in turn. If it dies, the
+    call is retried once in a fresh process; a second death raises
+    :class:`NativeCrash`, and the next call starts a fresh process again.
+    The process's standard output and error go to /dev/null: PoissonRecon
+    prints warnings there that no verbosity setting silences (exceptions
+    still reach the caller). Use as a context manager, or call :meth:`close`.
+
+    Examples
+    --------
+    >>> with Worker(abs) as worker:
+    ...     worker(-3)
+    3
+    """
+
+    def __init__(self, target):
+        self.target, self.pool = target, None
+
+    def __call__(self, *args):
+        from concurrent.futures.process import BrokenProcessPool
+
+        for _ in range(2):
+            if self.pool is None:
+                import multiprocessing
+                from concurrent.futures import ProcessPoolExecutor
+
+                self.pool = ProcessPoolExecutor(1, multiprocessing.get_context("spawn"),
+                                                initializer=_quiet)
+            try:
+                return self.pool.submit(self.target, *args).result()
+            except BrokenProcessPool:
+                self.close()
+        raise NativeCrash(f"the worker process of {getattr(self.target, '__name__', 'a call')} "
+                          "died twice")
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.pool = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def clean(xyz: np.ndarray, cleaning: Cleaning = Cleaning()) -> np.ndarray:
@@ -191,14 +362,16 @@ def clean(xyz: np.ndarray, cleaning: Cleaning = Cleaning()) -> np.ndarray:
     >>> len(clean(pts, Cleaning("outlier", k=4))), len(clean(pts, Cleaning("none")))
     (99, 100)
     """
-    if cleaning.mode == "none" or len(xyz) == 0:
+    if cleaning.mode in ("none", "surface") or len(xyz) == 0:
         return xyz
     xyz = xyz[remove_outliers(xyz, cleaning.k, cleaning.std_ratio)]
     if cleaning.mode == "outlier" or len(xyz) < 4 * cleaning.k:
         return xyz
     # Poisson works in a unit cube: centre the points so float precision is kept.
     centre = xyz.mean(axis=0)
-    mesh = poisson_surface(xyz - centre, cleaning.depth, cleaning.density_quantile)
+    extent = float(np.ptp(xyz, axis=0).max())
+    mesh = poisson_surface(xyz - centre, poisson_depth(extent, cleaning.cell, cleaning.depth),
+                           cleaning.density_quantile)
     if len(mesh.triangles) == 0:
         return xyz[:0]
     moved, shift = project_to_surface(mesh, xyz - centre)

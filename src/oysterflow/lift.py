@@ -25,7 +25,7 @@ import shapely
 from scipy.ndimage import median_filter
 from scipy.spatial import cKDTree
 
-from oysterflow.clean import FAST_BUILD, Cleaning, OutlierTest, clean
+from oysterflow.clean import FAST_BUILD, Cleaning, NativeCrash, OutlierTest, Worker, poisson_heights
 from oysterflow.clip import CellIndex
 from oysterflow.surface import fit_heights
 
@@ -92,7 +92,7 @@ def height_jumps(z: np.ndarray, jump: float = 0.01, window: int = 5) -> np.ndarr
 
 
 def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None,
-              fit: Cleaning | None = None, outline=None):
+              fit: Cleaning | None = None, outline=None, worker=None):
     """Lift one 2D central line onto a shell's (cleaned) points.
 
     Parameters
@@ -110,12 +110,17 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
         With mode ``surface``: each node takes the height of a robust local
         surface fit (:func:`oysterflow.surface.fit_heights`) through the
         points within ``fit.fit_radius`` (less near the outline: at most
-        ``RADIUS_TO_EDGE`` times the node's distance to it); a node with too
-        few of them takes the nearest point within ``corridor`` as without
-        ``fit``.
+        ``RADIUS_TO_EDGE`` times the node's distance to it). With mode
+        ``poisson``: the height of the Poisson surface through the points
+        (:func:`oysterflow.clean.poisson_heights`) above or below the
+        nearest point. A node without such a height takes the nearest point
+        within ``corridor``, as without ``fit``.
     outline : shapely.Polygon, optional
         The shell's outline: nodes within ``lifting.rim`` of it are not
         measured (their height is extrapolated from the measured nodes).
+    worker : callable, optional
+        Runs :func:`oysterflow.clean.poisson_heights` (e.g. a
+        :class:`oysterflow.clean.Worker`, in a separate process).
 
     Returns
     -------
@@ -148,12 +153,15 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
     z = xyz[nearest, 2]
     edge = (np.full(len(nodes), np.inf) if outline is None
             else shapely.distance(outline.boundary, shapely.points(nodes)))
-    if fit is not None:
+    if fit is not None and fit.mode == "surface":
         # The fit's disc shrinks near the outline, where the surface bends to the rim.
         radius = np.clip(RADIUS_TO_EDGE * edge, fit.fit_radius / 8, fit.fit_radius)
         fitted, _ = fit_heights(nodes, xyz, plan, radius, fit.fit_degree)
         z = np.where(np.isnan(fitted), z, fitted)
         covered |= ~np.isnan(fitted)
+    elif fit is not None and fit.mode == "poisson":
+        fitted = (worker or poisson_heights)(nodes, xyz, fit, z)
+        z = np.where(np.isnan(fitted), z, fitted)
     covered &= edge >= lifting.rim
     measured, z = np.flatnonzero(covered), z[covered]
     jumps = height_jumps(z, lifting.jump, lifting.window)
@@ -280,7 +288,8 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
     -------
     dict of str -> ndarray
         ``status`` (``ok``, ``failed:no_points``, ``failed:too_few_nodes``,
-        or ``""`` where there was no 2D line to lift), ``n_points``,
+        ``failed:poisson`` where the Poisson worker process died twice, or
+        ``""`` where there was no 2D line to lift), ``n_points``,
         ``n_nodes``, ``n_jumps``, ``length_3d`` and ``geometry``.
     """
     cleaning = cleaning or Cleaning()
@@ -295,25 +304,28 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
         "geometry": np.full(n, None, dtype=object),
     }
     index = CellIndex(xyz)
-    for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
-        if outline is None or line is None:
-            continue
-        out["n_points"][i], strip = shell_points(index, outline, line, lifting)
-        if strip is None:
-            out["status"][i] = "failed:no_points"
-            continue
-        if cleaning.mode == "outlier":  # test only the points near the nodes
-            outliers = OutlierTest(strip, cleaning.k, cleaning.std_ratio)
-            lifted = lift_line(line, strip, lifting, outliers, outline=outline)
-        elif cleaning.mode == "surface":  # the robust fit rejects the flying points itself
-            lifted = lift_line(line, strip, lifting, fit=cleaning, outline=outline)
-        else:
-            lifted = lift_line(line, clean(strip, cleaning), lifting, outline=outline)
-        geometry, out["n_nodes"][i], out["n_jumps"][i], out["length_3d"][i] = lifted
-        out["geometry"][i] = geometry
-        out["status"][i] = "ok" if geometry is not None else "failed:too_few_nodes"
-        if report is not None and (i + 1) % 200 == 0:
-            report(f"lifted {i + 1} / {n} shells")
+    fit = cleaning if cleaning.mode in ("surface", "poisson") else None
+    with Worker(poisson_heights) as worker:
+        for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
+            if outline is None or line is None:
+                continue
+            out["n_points"][i], strip = shell_points(index, outline, line, lifting)
+            if strip is None:
+                out["status"][i] = "failed:no_points"
+                continue
+            # Only the points near the nodes are tested for outliers (lift_line).
+            outliers = (None if cleaning.mode == "none"
+                        else OutlierTest(strip, cleaning.k, cleaning.std_ratio))
+            try:
+                lifted = lift_line(line, strip, lifting, outliers, fit, outline, worker)
+            except NativeCrash:
+                out["status"][i] = "failed:poisson"
+                continue
+            geometry, out["n_nodes"][i], out["n_jumps"][i], out["length_3d"][i] = lifted
+            out["geometry"][i] = geometry
+            out["status"][i] = "ok" if geometry is not None else "failed:too_few_nodes"
+            if report is not None and (i + 1) % 200 == 0:
+                report(f"lifted {i + 1} / {n} shells")
     return out
 
 

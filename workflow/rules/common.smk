@@ -101,6 +101,8 @@ def cleaning_options():
         "--cleaning", c["method"], "--outlier-k", c["outlier_neighbors"],
         "--outlier-std", c["outlier_std"], "--poisson-depth", c["poisson_depth"],
         "--poisson-trim", c["poisson_trim"], "--poisson-max-shift", c["poisson_max_shift"],
+        "--poisson-cell", c["poisson_cell"], "--fit-radius", c["fit_radius"],
+        "--fit-degree", c["fit_degree"],
     ]))
 
 
@@ -116,7 +118,7 @@ def lift_options():
     c = config["lift"]
     return shlex.join(map(str, [
         "--step", c["step"], "--corridor", c["corridor"], "--jump", c["jump"],
-        "--min-points", c["min_points"],
+        "--min-points", c["min_points"], "--rim", c["rim"],
     ]))
 
 

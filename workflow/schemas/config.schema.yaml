@@ -107,9 +107,9 @@ properties:
     properties:
       method:
         type: string
-        enum: [poisson, outlier, none]
-        description: poisson = outlier removal then Poisson surface reconstruction (paper 2.2)
-        default: outlier
+        enum: [surface, poisson, outlier, none]
+        description: surface = robust local surface fit at the nodes; poisson = outlier removal then Poisson surface reconstruction (paper 2.2)
+        default: surface
       outlier_neighbors:
         type: integer
         minimum: 1
@@ -124,7 +124,7 @@ properties:
         type: integer
         minimum: 4
         maximum: 14
-        description: octree depth of the Poisson reconstruction
+        description: largest octree depth of the Poisson reconstruction (the depth follows poisson_cell)
         default: 8
       poisson_trim:
         type: number
@@ -137,6 +137,21 @@ properties:
         exclusiveMinimum: 0
         description: largest move of a point onto the Poisson surface, m
         default: 0.005
+      poisson_cell:
+        type: number
+        exclusiveMinimum: 0
+        description: target size of the finest Poisson octree cells, m
+        default: 0.005
+      fit_radius:
+        type: number
+        exclusiveMinimum: 0
+        description: plan radius of the points of the local surface fit at a node, m
+        default: 0.005
+      fit_degree:
+        type: integer
+        enum: [1, 2]
+        description: local surface fit, 1 = plane, 2 = quadric
+        default: 1
   lift:
     type: object
     additionalProperties: false
@@ -162,6 +177,11 @@ properties:
         minimum: 1
         description: fewer clipped points than this gives failed:no_points
         default: 10
+      rim:
+        type: number
+        minimum: 0
+        description: nodes closer than this to the outline are extrapolated from their neighbours, m
+        default: 0.002
   metrics:
     type: object
     additionalProperties: false

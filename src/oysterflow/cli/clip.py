@@ -11,6 +11,7 @@ each outline are cleaned and kept.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 
@@ -94,7 +95,8 @@ def run(args):
            for k, axis in enumerate("xyz")},
     })
     meta = {"tile": args.tile, "cleaning": cleaning.mode,
-            "corridor": lifting.corridor if args.centerlines else None}
+            "corridor": lifting.corridor if args.centerlines else None,
+            "cleaning_settings": dataclasses.asdict(cleaning)}  # lift's surface fit reads them
     table = table.replace_schema_metadata({META: json.dumps(meta).encode()})
     geoparquet.write_table(args.output, table)
     progress(f"clip {args.tile}: {int(n_points.sum()):,} points in {len(rows)} outlines, "

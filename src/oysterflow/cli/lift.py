@@ -52,6 +52,7 @@ def read_clipped(path, ids):
 
 def run(args):
     from oysterflow import geoparquet
+    from oysterflow.clean import Cleaning, OutlierTest
     from oysterflow.cli.tile import tile_table
     from oysterflow.clip import CellIndex
     from oysterflow.lift import corridor_points, lift_line
@@ -60,6 +61,7 @@ def run(args):
     _, _, crs, outlines, rows = tile_outlines(args)
     ids = outlines.ids[rows]
     meta, n_points, points = read_clipped(args.clipped, ids)
+    cleaning = Cleaning(**meta.get("cleaning_settings", {"mode": meta["cleaning"]}))
     lines2d = read_lines(args.centerlines, ids)
     t0 = time.perf_counter()
     n = len(rows)
@@ -75,8 +77,12 @@ def run(args):
             continue
         if meta["corridor"] is None:  # clip kept whole outlines: take the lift's strip
             pts = corridor_points(CellIndex(pts), polygon, line, lifting.corridor)
+        # surface: clip kept the strip as it is; the lift tests and fits it as `tile` does
+        outliers = (OutlierTest(pts, cleaning.k, cleaning.std_ratio)
+                    if cleaning.mode == "surface" else None)
+        fit = cleaning if cleaning.mode == "surface" else None
         geometry, lifted["n_nodes"][i], lifted["n_jumps"][i], lifted["length_3d"][i] = (
-            lift_line(line, pts, lifting))
+            lift_line(line, pts, lifting, outliers, fit, polygon))
         lifted["geometry"][i] = geometry
         lifted["status"][i] = "ok" if geometry is not None else "failed:too_few_nodes"
     columns, geometry = tile_table(args.tile, outlines, rows, lines2d, lifted)

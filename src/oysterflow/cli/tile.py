@@ -53,6 +53,13 @@ def add_cleaning_arguments(parser):
                         "(default: %(default)s)")
     parser.add_argument("--poisson-max-shift", type=float, default=d.max_shift,
                         help="largest move onto the Poisson surface, m (default: %(default)s)")
+    # cleaning engineer: the Poisson cell and the local surface fit
+    parser.add_argument("--poisson-cell", type=float, default=d.cell,
+                        help="target Poisson cell size, m (default: %(default)s)")
+    parser.add_argument("--fit-radius", type=float, default=d.fit_radius,
+                        help="radius of the local surface fit, m (default: %(default)s)")
+    parser.add_argument("--fit-degree", type=int, choices=(1, 2), default=d.fit_degree,
+                        help="1: plane, 2: quadric (default: %(default)s)")
 
 
 def add_lift_arguments(parser):
@@ -66,18 +73,22 @@ def add_lift_arguments(parser):
                         help="height jump that drops a node, m (default: %(default)s)")
     parser.add_argument("--min-points", type=int, default=d.min_points,
                         help="fewer clipped points give failed:no_points (default: %(default)s)")
+    parser.add_argument("--rim", type=float, default=d.rim,  # cleaning engineer
+                        help="nodes this close to the outline are extrapolated, m "
+                        "(default: %(default)s)")
 
 
 def cleaning_from(args) -> Cleaning:
     return Cleaning(args.cleaning, args.outlier_k, args.outlier_std, args.poisson_depth,
-                    args.poisson_trim, args.poisson_max_shift)
+                    args.poisson_trim, args.poisson_max_shift,
+                    args.poisson_cell, args.fit_radius, args.fit_degree)  # cleaning engineer
 
 
 def lifting_from(args) -> Lifting:
     if not args.step > 0 or not args.corridor > 0:
         raise OysterflowError("--step and --corridor must be positive")
     return Lifting(step=args.step, corridor=args.corridor, jump=args.jump,
-                   min_points=args.min_points)
+                   min_points=args.min_points, rim=args.rim)
 
 
 def tile_outlines(args):
