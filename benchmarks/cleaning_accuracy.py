@@ -30,7 +30,7 @@ METHODS = {
     "outlier": Cleaning("outlier"),
     "surface": Cleaning("surface"),
     "surface-quadric": Cleaning("surface", fit_degree=2, fit_radius=0.007),
-    "poisson": Cleaning("poisson", cell=0.006),
+    "poisson": Cleaning("poisson"),
 }
 
 

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
-from oysterflow.clean import Cleaning, clean, remove_outliers
+from oysterflow.clean import Cleaning, clean, poisson_depth, poisson_heights, remove_outliers
 from oysterflow.errors import OysterflowError
 
 
@@ -38,3 +39,22 @@ def test_none_keeps_everything_and_bad_mode_is_refused():
     assert clean(xyz, Cleaning("none")) is xyz
     with pytest.raises(OysterflowError, match="cleaning must be one of"):
         Cleaning("median")
+
+
+@pytest.mark.slow
+def test_poisson_heights_at_nodes_average_the_noise():
+    xyz, _ = wavy_strip(noise=0.001)
+    nodes = np.c_[np.linspace(0.02, 0.28, 27) + 500000, np.full(27, 0.015) + 5300000]
+    start = xyz[cKDTree(xyz[:, :2]).query(nodes)[1], 2]     # the nearest point's height
+    z = poisson_heights(nodes, xyz, Cleaning("poisson"), start)
+    truth = 0.03 * np.sin(10 * (nodes[:, 0] - 500000)) + 180
+    assert np.isfinite(z).all()
+    assert np.sqrt(np.mean((z - truth) ** 2)) < 0.5 * 0.001
+
+
+def test_poisson_depth_follows_the_cell_and_the_strip():
+    assert poisson_depth(0.15, 0.005, 8) == 5
+    assert poisson_depth(0.30, 0.005, 8) == 6       # twice as long: one level more
+    assert poisson_depth(0.30, 0.0005, 8) == 8      # capped
+    with pytest.raises(OysterflowError, match="fit_degree"):
+        Cleaning("surface", fit_degree=3)

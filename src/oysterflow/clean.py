@@ -87,6 +87,8 @@ class Cleaning:
                                   "cell positive")
 
 
+FULL_DEPTH = 2  # depth to which the Poisson octree is complete
+POINTS_PER_CELL = 10  # points per finest Poisson cell kept for the reconstruction
 STATS_SAMPLE = 500  # points that estimate the mean and spread of kNN distances
 # A tree queried a few hundred times is built faster unbalanced (same neighbours).
 FAST_BUILD = {"balanced_tree": False, "compact_nodes": False}
@@ -168,6 +170,24 @@ def poisson_depth(extent: float, cell: float, max_depth: int) -> int:
     return int(np.clip(depth, 3, max_depth))
 
 
+def thinning(xyz: np.ndarray, cell: float) -> int:
+    """Step ``m`` such that every m-th point leaves about ``POINTS_PER_CELL`` per cell.
+
+    The density is the points per occupied ``cell`` x ``cell`` square in plan.
+    Points in a canonical, pseudo-random order (:func:`oysterflow.lift.corridor_points`)
+    make every m-th point a uniform sample.
+
+    Examples
+    --------
+    >>> g = np.mgrid[0:100, 0:100].reshape(2, -1).T * 0.0005    # 400 points/cm²
+    >>> thinning(np.c_[g, np.zeros(len(g))], 0.005)
+    10
+    """
+    keys = np.floor(xyz[:, :2] / cell).astype(np.int64)
+    occupied = len(np.unique(keys[:, 0] * 2**32 + keys[:, 1]))
+    return max(int(len(xyz) // (occupied * POINTS_PER_CELL)), 1)
+
+
 def poisson_surface(xyz: np.ndarray, depth: int = 7, density_quantile: float = 0.05,
                     k_normals: int = 16):
     """Poisson surface (Kazhdan et al. 2006) through the points, low-density parts trimmed.
@@ -176,6 +196,9 @@ def poisson_surface(xyz: np.ndarray, depth: int = 7, density_quantile: float = 0
     (+z): a reef scan sees the shells from above. The reconstruction runs on
     one thread: open3d's multi-threaded Poisson crashes now and then
     (a data race; Open3D issue 6828), and the tile jobs run side by side anyway.
+    The octree is complete only to depth ``FULL_DEPTH``, and adapts to the
+    points below it: a strip fills a small part of its cube, and open3d's
+    default (5) costs four times the solve.
 
     Returns
     -------
@@ -188,7 +211,7 @@ def poisson_surface(xyz: np.ndarray, depth: int = 7, density_quantile: float = 0
     cloud.orient_normals_to_align_with_direction(np.array([0.0, 0.0, 1.0]))
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-            cloud, depth=depth, linear_fit=False, n_threads=1)
+            cloud, depth=depth, linear_fit=False, n_threads=1, full_depth=min(FULL_DEPTH, depth))
     density = np.asarray(density)
     mesh.remove_vertices_by_mask(density < np.quantile(density, density_quantile))
     return mesh
@@ -239,7 +262,9 @@ def poisson_heights(nodes: np.ndarray, xyz: np.ndarray, cleaning: Cleaning,
                     start: np.ndarray | None = None) -> np.ndarray:
     """Heights of the Poisson surface through a strip's points at the lift's nodes.
 
-    Outlier removal, then a Poisson surface (:func:`poisson_surface`) at the
+    The points thinned to about ``POINTS_PER_CELL`` per cell
+    (:func:`thinning`; the paper also "reduced the amount of data"), outlier
+    removal, then a Poisson surface (:func:`poisson_surface`) at the
     depth whose cells are nearest ``cleaning.cell`` over the strip's extent
     (capped at ``cleaning.depth``), read by vertical rays at the nodes
     (:func:`surface_heights`, within ``cleaning.max_shift`` of ``start``).
@@ -261,6 +286,7 @@ def poisson_heights(nodes: np.ndarray, xyz: np.ndarray, cleaning: Cleaning,
         m; NaN where the surface is not within ``max_shift`` (or the strip
         has fewer than ``4 k`` inliers).
     """
+    xyz = xyz[::thinning(xyz, cleaning.cell)]
     xyz = xyz[remove_outliers(xyz, cleaning.k, cleaning.std_ratio)]
     if len(xyz) < 4 * cleaning.k:
         return np.full(len(nodes), np.nan)
