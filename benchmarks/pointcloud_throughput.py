@@ -7,7 +7,7 @@ Generates (once, cached in --work-dir) a synthetic reef cloud of at least
    (and, for reference, the same decode through oysterflow's own reader);
 2. the chain: tile index -> tile-points pass (points near outlines only, on
    all CPUs, as the workflow's ``tile-points --outlines --threads 2``) -> per tile read
-   + clean(outlier) + clip + lift, with the tiles run on 2 worker processes,
+   + clean (``--cleaning``, the default) + clip + lift, with the tiles run on 2 worker processes,
    largest first, as ``snakemake --cores 2`` runs them (the tile rule's
    priority); the 2D central lines are computed once beforehand and timed on
    their own line;
@@ -88,7 +88,7 @@ def _lift_tile(job):
     return int((out["status"] == "ok").sum())
 
 
-def chain(work: Path, tile_size: float, lines) -> dict:
+def chain(work: Path, tile_size: float, lines, cleaning: str) -> dict:
     t = {}
     t0 = time.perf_counter()
     outlines = read_outlines(work / "outlines.gpkg")
@@ -106,7 +106,7 @@ def chain(work: Path, tile_size: float, lines) -> dict:
         name = tiles["tile"][row]
         rows = [where[v] for v in tiles["shell_ids"][row]]
         jobs.append((work / "tiles" / f"{name}.xyz", outlines.polygons[rows], lines[rows],
-                     "outlier"))
+                     cleaning))
     t0 = time.perf_counter()
     with ProcessPoolExecutor(2) as pool:
         ok = sum(pool.map(_lift_tile, jobs))
@@ -152,6 +152,8 @@ def main():
     parser.add_argument("--density", type=float, default=150.0)
     parser.add_argument("--tile-size", type=float, default=tiling.DEFAULT_TILE_SIZE)
     parser.add_argument("--rss", action="store_true", help="also measure peak RSS per step")
+    parser.add_argument("--cleaning", default=Cleaning().mode,
+                        help="cleaning of the chain's tile jobs (default: %(default)s)")
     args = parser.parse_args()
     work = make_reef(Path(args.work_dir), args.n_shells, args.density)
 
@@ -168,7 +170,7 @@ def main():
         runs["decode"].append((decode_wall, _cpu() - c0, None))
         runs["reader"].append(reader_decode(work / "cloud.laz"))
         c0 = _cpu()
-        t = chain(work, args.tile_size, lines)
+        t = chain(work, args.tile_size, lines, args.cleaning)
         total_wall = t["index"] + t["tile-points"] + t["clean+clip+lift"]
         runs["chain"].append((total_wall, _cpu() - c0, t))
     decode = min(r[0] for r in runs["decode"])
@@ -183,7 +185,7 @@ def main():
     print(f"2D central lines (not in the chain): {t_lines:.2f} s")
     print(f"chain at tile size {args.tile_size} m ({t['tiles']} tiles, {t['written']:,} points "
           f"written, {t['ok']} shells lifted): index {t['index']:.2f} s, "
-          f"tile-points {t['tile-points']:.2f} s, clean(outlier)+clip+lift "
+          f"tile-points {t['tile-points']:.2f} s, clean({args.cleaning})+clip+lift "
           f"{t['clean+clip+lift']:.2f} s, total {total:.2f} s, {total_cpu:.2f} CPU s")
     print(f"ratio chain / bare decode: {total / decode:.2f} wall, {total_cpu / decode_cpu:.2f} CPU "
           "(target <= 1.5)")

@@ -55,12 +55,13 @@ def old_clean(xyz: np.ndarray, depth: int) -> np.ndarray:
 
 
 def old_lift(xyz, outlines, lines, depth):
+    """length_3d of each shell with the old Poisson cleaning (NaN where none)."""
     index, lifting = CellIndex(xyz), Lifting()
-    lengths = []
-    for outline, line in zip(outlines, lines, strict=True):
+    lengths = np.full(len(outlines), np.nan)
+    for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
         _, strip = shell_points(index, outline, line, lifting)
         if strip is not None:
-            lengths.append(lift_line(line, old_clean(strip, depth), lifting, outline=outline)[3])
+            lengths[i] = lift_line(line, old_clean(strip, depth), lifting, outline=outline)[3]
     return lengths
 
 
@@ -77,18 +78,26 @@ def main():
     lines = centerlines(outlines)["geometry"]
     xyz = sample_cloud(scene, args.density, seed=args.seed)
     n = len(outlines)
-    cost = {}
+    truth = scene.truth()
+    cost, error = {}, {}
     for name, run in [
-        ("outlier", lambda: lift_shells(xyz, outlines, lines, Cleaning("outlier"))),
+        ("outlier", lambda: lift_shells(xyz, outlines, lines, Cleaning("outlier"))["length_3d"]),
         ("old poisson", lambda: old_lift(xyz, outlines, lines, args.old_depth)),
-        ("new poisson", lambda: lift_shells(xyz, outlines, lines, Cleaning("poisson"))),
+        ("new poisson", lambda: lift_shells(xyz, outlines, lines,
+                                            Cleaning("poisson"))["length_3d"]),
     ]:
         t0 = cpu()
-        run()
+        length = run()
         cost[name] = (cpu() - t0) / n
-    print(f"{n} shells at {args.density:.0f} points/cm², CPU s per shell:")
+        error[name] = (np.abs(length - truth["length_3d_true"])
+                       / truth["length_3d_true"])[~truth["encrusted"]]
+    print(f"{n} shells at {args.density:.0f} points/cm², CPU s per shell, and the "
+          "median / p90 |length_3d - true| of those without encrusters (the tip rule "
+          "applies to all three):")
     for name, c in cost.items():
-        print(f"  {name:12} {c:.3f} s (Poisson part {c - cost['outlier']:+.3f} s)")
+        print(f"  {name:12} {c:.3f} s (Poisson part {c - cost['outlier']:+.3f} s), "
+              f"{100 * np.nanmedian(error[name]):.3f} % / "
+              f"{100 * np.nanquantile(error[name], 0.9):.2f} %")
     old, new = cost["old poisson"] - cost["outlier"], cost["new poisson"] - cost["outlier"]
     print(f"Poisson part old (depth {args.old_depth}) / new: {old / new:.1f}x "
           f"(whole lift {cost['old poisson'] / cost['new poisson']:.1f}x; target >= 10)")

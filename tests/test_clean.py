@@ -46,10 +46,18 @@ def test_poisson_heights_at_nodes_average_the_noise():
     xyz, _ = wavy_strip(noise=0.001)
     nodes = np.c_[np.linspace(0.02, 0.28, 27) + 500000, np.full(27, 0.015) + 5300000]
     start = xyz[cKDTree(xyz[:, :2]).query(nodes)[1], 2]     # the nearest point's height
-    z = poisson_heights(nodes, xyz, Cleaning("poisson"), start)
+    z = poisson_heights([(nodes, xyz, start)], Cleaning("poisson"))[0]
     truth = 0.03 * np.sin(10 * (nodes[:, 0] - 500000)) + 180
     assert np.isfinite(z).all()
     assert np.sqrt(np.mean((z - truth) ** 2)) < 0.5 * 0.001
+    # Strips reconstructed together, one of them turned and moved, read as when alone.
+    turn = np.array([[0.6, -0.8], [0.8, 0.6]])
+    other = np.c_[(xyz[:, :2] - xyz[0, :2]) @ turn + [3, 4], xyz[:, 2] - 1]
+    other_nodes = (nodes - xyz[0, :2]) @ turn + [3, 4]
+    both = poisson_heights([(nodes, xyz, start), (other_nodes, other, start - 1)],
+                           Cleaning("poisson"))
+    assert np.nanmax(np.abs(both[0] - z)) < 2e-4
+    assert np.nanmax(np.abs(both[1] + 1 - z)) < 2e-4
 
 
 def test_poisson_depth_follows_the_cell_and_the_strip():

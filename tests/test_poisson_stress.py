@@ -14,11 +14,12 @@ from oysterflow.synth import reef
 from oysterflow.synth_cloud import Bed, ReefScene, sample_cloud
 
 
-def crashing_heights(nodes, xyz, cleaning, start):
-    """Poisson heights, but a segmentation fault for the shells west of ``CRASH_X``."""
-    if nodes[:, 0].min() < float(os.environ["OYSTERFLOW_TEST_CRASH_X"]):
+def crashing_heights(strips, cleaning):
+    """Poisson heights, but a segmentation fault for a shell west of the set x."""
+    if min(nodes[:, 0].min() for nodes, _, _ in strips) < float(
+            os.environ["OYSTERFLOW_TEST_CRASH_X"]):
         os.kill(os.getpid(), signal.SIGSEGV)
-    return clean.poisson_heights(nodes, xyz, cleaning, start)
+    return clean.poisson_heights(strips, cleaning)
 
 
 def segfault():

@@ -20,7 +20,7 @@ as heights at its nodes, :func:`clean` gives cleaned points:
 ``poisson``
     outlier removal, then a Poisson surface (open3d) trimmed where its
     density of supporting points is low; the lift reads its height at the
-    nodes (:func:`poisson_heights`, run in a separate process by
+    nodes (:func:`poisson_heights`, a few shells at a time, run in a separate process by
     :class:`Worker` so a crash of the native code costs one shell, not the
     tile job); :func:`clean` projects every kept point onto it and drops
     those that would move more than ``max_shift``.
@@ -89,6 +89,7 @@ class Cleaning:
 
 FULL_DEPTH = 2  # depth to which the Poisson octree is complete
 POINTS_PER_CELL = 10  # points per finest Poisson cell kept for the reconstruction
+GAP_CELLS = 4  # Poisson cells between strips reconstructed together (B-spline support: 3)
 STATS_SAMPLE = 500  # points that estimate the mean and spread of kNN distances
 # A tree queried a few hundred times is built faster unbalanced (same neighbours).
 FAST_BUILD = {"balanced_tree": False, "compact_nodes": False}
@@ -258,49 +259,96 @@ def surface_heights(mesh, start: np.ndarray, reach: float) -> np.ndarray:
     return np.where(t <= reach, z, np.nan)
 
 
-def poisson_heights(nodes: np.ndarray, xyz: np.ndarray, cleaning: Cleaning,
-                    start: np.ndarray | None = None) -> np.ndarray:
-    """Heights of the Poisson surface through a strip's points at the lift's nodes.
+def poisson_heights(strips, cleaning: Cleaning) -> list[np.ndarray]:
+    """Heights of the Poisson surface through each strip's points at its nodes.
 
-    The points thinned to about ``POINTS_PER_CELL`` per cell
-    (:func:`thinning`; the paper also "reduced the amount of data"), outlier
-    removal, then a Poisson surface (:func:`poisson_surface`) at the
-    depth whose cells are nearest ``cleaning.cell`` over the strip's extent
-    (capped at ``cleaning.depth``), read by vertical rays at the nodes
-    (:func:`surface_heights`, within ``cleaning.max_shift`` of ``start``).
+    Each strip's points are thinned to about ``POINTS_PER_CELL`` per cell
+    (:func:`thinning`; the paper also "reduced the amount of data") and
+    cleared of outliers, then turned so its chord runs along x and laid with
+    the others, ``GAP_CELLS`` cells apart, in rows across a square as wide
+    as the longest strip (its height centred on its median): one Poisson
+    reconstruction (:func:`poisson_surface`) serves many shells, since much
+    of its cost is fixed per call and per depth. Its depth is the one whose
+    cells are nearest ``cleaning.cell`` across the square (capped at
+    ``cleaning.depth``); vertical rays read it at each node
+    (:func:`surface_heights`, within ``cleaning.max_shift`` of the start).
 
     Parameters
     ----------
-    nodes : ndarray, shape (m, 2)
-        m.
-    xyz : ndarray, shape (n, 3)
-        The strip's points, m.
+    strips : sequence of (nodes, xyz, start)
+        ``nodes`` (m, 2) and ``xyz`` (n, 3), m, and ``start`` (m,), a height
+        near the surface at each node (e.g. the nearest point's), m.
     cleaning : Cleaning
-    start : ndarray, shape (m,), optional
-        A height near the surface at each node (e.g. the nearest point's);
-        by default the strip's median height.
 
     Returns
     -------
-    ndarray, shape (m,)
-        m; NaN where the surface is not within ``max_shift`` (or the strip
-        has fewer than ``4 k`` inliers).
+    list of ndarray, shape (m,)
+        Heights, m; NaN where the surface is not within ``max_shift`` (all
+        NaN for a strip with fewer than ``4 k`` inliers).
+    """
+    heights = [np.full(len(nodes), np.nan) for nodes, _, _ in strips]
+    laid = [_lay(nodes, xyz, start, cleaning) for nodes, xyz, start in strips]
+    todo = sorted((i for i, piece in enumerate(laid) if piece is not None),
+                  key=lambda i: -laid[i][2])
+    gap = GAP_CELLS * cleaning.cell
+    while todo:
+        side, offsets, todo = _pack([laid[i][2:4] for i in todo], todo, gap)
+        points = np.concatenate([laid[i][0] + [*xy, 0.0] for i, xy in offsets.items()])
+        # float32 rays and open3d's unit cube: coordinates near the origin
+        centre = points.mean(axis=0)
+        mesh = poisson_surface(points - centre, poisson_depth(side, cleaning.cell, cleaning.depth),
+                               cleaning.density_quantile)
+        if len(mesh.triangles) == 0:
+            continue
+        for i, xy in offsets.items():
+            z = surface_heights(mesh, laid[i][1] + [*xy, 0.0] - centre, cleaning.max_shift)
+            heights[i] = z + centre[2] + laid[i][4]
+    return heights
+
+
+def _pack(sizes, ids, gap):
+    """Shelf packing of strips (length, width) into a square as wide as the longest.
+
+    ``ids`` are sorted by decreasing length. Returns the square's side, the
+    plan offset of each strip placed, and the ids left for the next square.
+    """
+    side = sizes[0][0]
+    rows = []  # [y, height, x used]
+    offsets, left, top = {}, [], 0.0
+    for i, (length, width) in zip(ids, sizes, strict=True):
+        row = next((r for r in rows if r[2] + length <= side and width <= r[1]), None)
+        if row is None and (not rows or top + width <= side):
+            row = [top, width, 0.0]
+            rows.append(row)
+            top += width + gap
+        if row is None:
+            left.append(i)
+            continue
+        offsets[i] = (row[2], row[0])
+        row[2] += length + gap
+    return max(side, top - gap), offsets, left
+
+
+def _lay(nodes, xyz, start, cleaning):
+    """A strip's inliers and ray starts turned to run along x from the origin.
+
+    Returns ``(points, starts, length, width, z0)``, or None with too few
+    inliers; heights are relative to ``z0``, the inliers' median.
     """
     xyz = xyz[::thinning(xyz, cleaning.cell)]
     xyz = xyz[remove_outliers(xyz, cleaning.k, cleaning.std_ratio)]
     if len(xyz) < 4 * cleaning.k:
-        return np.full(len(nodes), np.nan)
-    # Poisson works in a unit cube: centre the points so float precision is kept.
-    centre = xyz.mean(axis=0)
-    local = xyz - centre
-    extent = float(np.ptp(local, axis=0).max())
-    mesh = poisson_surface(local, poisson_depth(extent, cleaning.cell, cleaning.depth),
-                           cleaning.density_quantile)
-    if len(mesh.triangles) == 0:
-        return np.full(len(nodes), np.nan)
-    z0 = np.full(len(nodes), np.median(xyz[:, 2])) if start is None else start
-    origin = np.c_[nodes - centre[:2], z0 - centre[2]]
-    return surface_heights(mesh, origin, cleaning.max_shift) + centre[2]
+        return None
+    chord = nodes[-1] - nodes[0]
+    angle = np.arctan2(chord[1], chord[0]) if np.any(chord) else 0.0
+    turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    plan = (xyz[:, :2] - nodes[0]) @ turn  # rows times the rotation by -angle
+    at = (nodes - nodes[0]) @ turn
+    low = np.minimum(plan.min(axis=0), at.min(axis=0))
+    high = np.maximum(plan.max(axis=0), at.max(axis=0))
+    z0 = float(np.median(xyz[:, 2]))
+    return (np.c_[plan - low, xyz[:, 2] - z0], np.c_[at - low, start - z0],
+            float(high[0] - low[0]), float(high[1] - low[1]), z0)
 
 
 class NativeCrash(RuntimeError):

@@ -30,6 +30,7 @@ from oysterflow.clip import CellIndex
 from oysterflow.surface import fit_heights
 
 RADIUS_TO_EDGE = 0.7  # largest fit radius, as a share of the node's distance to the outline
+POISSON_BATCH = 16  # shells per call of the Poisson worker (poisson_heights packs them)
 
 
 @dataclass(frozen=True)
@@ -141,28 +142,62 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
     >>> n, jumps, round(length, 4)
     (11, 0, 0.1118)
     """
-    nodes = densify(line, lifting.step)
-    if len(xyz) == 0:
+    nearest = nearest_heights(line, xyz, lifting, outliers)
+    if nearest is None:
         return None, 0, 0, np.nan
-    plan = cKDTree(xyz[:, :2], **FAST_BUILD)
-    if outliers is None:
-        distance, nearest = plan.query(nodes)
-    else:
-        distance, nearest = _nearest_inliers(plan, nodes, outliers, lifting.corridor)
-    covered = distance <= lifting.corridor
-    z = xyz[nearest, 2]
-    edge = (np.full(len(nodes), np.inf) if outline is None
-            else shapely.distance(outline.boundary, shapely.points(nodes)))
+    nodes, z, covered, plan = nearest
     if fit is not None and fit.mode == "surface":
         # The fit's disc shrinks near the outline, where the surface bends to the rim.
+        edge = _edge_distance(nodes, outline)
         radius = np.clip(RADIUS_TO_EDGE * edge, fit.fit_radius / 8, fit.fit_radius)
         fitted, _ = fit_heights(nodes, xyz, plan, radius, fit.fit_degree)
         z = np.where(np.isnan(fitted), z, fitted)
         covered |= ~np.isnan(fitted)
     elif fit is not None and fit.mode == "poisson":
-        fitted = (worker or poisson_heights)(nodes, xyz, fit, z)
+        fitted = (worker or poisson_heights)([(nodes, xyz, z)], fit)[0]
         z = np.where(np.isnan(fitted), z, fitted)
-    covered &= edge >= lifting.rim
+    return line_3d(nodes, z, covered, outline, lifting)
+
+
+def nearest_heights(line, xyz: np.ndarray, lifting: Lifting, outliers=None):
+    """The nodes of ``line`` and the height of each one's nearest (inlier) point.
+
+    Returns
+    -------
+    nodes : ndarray (m, 2)
+    z : ndarray (m,)
+    covered : ndarray of bool (m,)
+        Nodes with that point within ``lifting.corridor``.
+    plan : scipy.spatial.cKDTree
+        Over ``xyz[:, :2]``.
+
+    None when ``xyz`` is empty.
+    """
+    if len(xyz) == 0:
+        return None
+    nodes = densify(line, lifting.step)
+    plan = cKDTree(xyz[:, :2], **FAST_BUILD)
+    if outliers is None:
+        distance, nearest = plan.query(nodes)
+    else:
+        distance, nearest = _nearest_inliers(plan, nodes, outliers, lifting.corridor)
+    return nodes, xyz[nearest, 2], distance <= lifting.corridor, plan
+
+
+def _edge_distance(nodes, outline):
+    if outline is None:
+        return np.full(len(nodes), np.inf)
+    return shapely.distance(outline.boundary, shapely.points(nodes))
+
+
+def line_3d(nodes, z, covered, outline, lifting: Lifting):
+    """The 3D line from the nodes' heights (the tip rule, the jumps, the bridges).
+
+    Nodes within ``lifting.rim`` of ``outline`` and those not ``covered``
+    are not measured; height jumps are dropped; the rest is bridged
+    (:func:`bridge`). Returns what :func:`lift_line` does.
+    """
+    covered = covered & (_edge_distance(nodes, outline) >= lifting.rim)
     measured, z = np.flatnonzero(covered), z[covered]
     jumps = height_jumps(z, lifting.jump, lifting.window)
     measured, z = measured[~jumps], z[~jumps]
@@ -304,7 +339,8 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
         "geometry": np.full(n, None, dtype=object),
     }
     index = CellIndex(xyz)
-    fit = cleaning if cleaning.mode in ("surface", "poisson") else None
+    fit = cleaning if cleaning.mode == "surface" else None
+    batch = []  # Poisson: shells waiting for one call of the worker
     with Worker(poisson_heights) as worker:
         for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
             if outline is None or line is None:
@@ -316,17 +352,50 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
             # Only the points near the nodes are tested for outliers (lift_line).
             outliers = (None if cleaning.mode == "none"
                         else OutlierTest(strip, cleaning.k, cleaning.std_ratio))
-            try:
-                lifted = lift_line(line, strip, lifting, outliers, fit, outline, worker)
-            except NativeCrash:
-                out["status"][i] = "failed:poisson"
-                continue
-            geometry, out["n_nodes"][i], out["n_jumps"][i], out["length_3d"][i] = lifted
-            out["geometry"][i] = geometry
-            out["status"][i] = "ok" if geometry is not None else "failed:too_few_nodes"
+            if cleaning.mode == "poisson":
+                batch.append((i, strip, outline, nearest_heights(line, strip, lifting, outliers)))
+                if len(batch) == POISSON_BATCH:
+                    _lift_batch(batch, worker, cleaning, lifting, out)
+                    batch = []
+            else:
+                _store(out, i, lift_line(line, strip, lifting, outliers, fit, outline))
             if report is not None and (i + 1) % 200 == 0:
                 report(f"lifted {i + 1} / {n} shells")
+        _lift_batch(batch, worker, cleaning, lifting, out)
     return out
+
+
+def _store(out, i, lifted):
+    geometry, out["n_nodes"][i], out["n_jumps"][i], out["length_3d"][i] = lifted
+    out["geometry"][i] = geometry
+    out["status"][i] = "ok" if geometry is not None else "failed:too_few_nodes"
+
+
+def _lift_batch(batch, worker, cleaning, lifting, out):
+    """Lift shells ``(i, strip, outline, nearest_heights)`` on one Poisson call.
+
+    If the worker dies on the batch, each shell is tried alone; one whose
+    worker dies twice gets ``failed:poisson``.
+    """
+    batch = [b for b in batch if b[3] is not None]
+    if not batch:
+        return
+    strips = [(near[0], strip, near[1]) for _, strip, _, near in batch]
+    try:
+        heights = worker(strips, cleaning)
+    except NativeCrash:
+        heights = []
+        for one in strips:
+            try:
+                heights.append(worker([one], cleaning)[0])
+            except NativeCrash:
+                heights.append(None)
+    for (i, _, outline, (nodes, z, covered, _)), fitted in zip(batch, heights, strict=True):
+        if fitted is None:
+            out["status"][i] = "failed:poisson"
+            continue
+        _store(out, i, line_3d(nodes, np.where(np.isnan(fitted), z, fitted), covered,
+                               outline, lifting))
 
 
 def shell_points(index: CellIndex, outline, line, lifting: Lifting):
