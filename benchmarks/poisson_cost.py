@@ -8,7 +8,7 @@ finished children (the new code's worker process, its start included):
 * ``old poisson``: the Poisson cleaning as shipped before (open3d on all
   threads, fixed depth, open3d's complete octree to depth 5, every point of
   the strip projected onto the trimmed mesh, then the nearest point per
-  node), in this process;
+  node, without the tip rule), in this process;
 * ``new poisson``: ``lift_shells(..., Cleaning("poisson"))``.
 
 It prints the cost per shell of each, the Poisson part (minus the
@@ -55,8 +55,9 @@ def old_clean(xyz: np.ndarray, depth: int) -> np.ndarray:
 
 
 def old_lift(xyz, outlines, lines, depth):
-    """length_3d of each shell with the old Poisson cleaning (NaN where none)."""
-    index, lifting = CellIndex(xyz), Lifting()
+    """length_3d of each shell with the old Poisson cleaning (NaN where none), and
+    without the tip rule, as before."""
+    index, lifting = CellIndex(xyz), Lifting(rim=0.0)
     lengths = np.full(len(outlines), np.nan)
     for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
         _, strip = shell_points(index, outline, line, lifting)
@@ -92,8 +93,8 @@ def main():
         error[name] = (np.abs(length - truth["length_3d_true"])
                        / truth["length_3d_true"])[~truth["encrusted"]]
     print(f"{n} shells at {args.density:.0f} points/cm², CPU s per shell, and the "
-          "median / p90 |length_3d - true| of those without encrusters (the tip rule "
-          "applies to all three):")
+          "median / p90 |length_3d - true| of those without encrusters (old: without "
+          "the tip rule):")
     for name, c in cost.items():
         print(f"  {name:12} {c:.3f} s (Poisson part {c - cost['outlier']:+.3f} s), "
               f"{100 * np.nanmedian(error[name]):.3f} % / "

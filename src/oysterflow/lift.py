@@ -2,13 +2,17 @@
 
 Step 7 of the paper gives every central-line node "the height value of the
 nearest clipped point". Here the 2D line is densified every ``step`` metres,
-each node takes the Z of the nearest (in plan) cleaned point of its shell,
-and nodes whose height jumps away from their neighbours (the paper's
-"unexpected or sudden jump in point height", from overhangs or outlines
-cutting the neighbouring surface) are dropped and counted. A dropped node is
-bridged by its neighbours (its height interpolated along the line, held level
-beyond the last measured node), so the LineString Z keeps the 2D line's ends
-on the outline; ``length_3d`` is its length.
+each node takes the Z of the nearest (in plan) inlier of its shell, or, by
+the cleaning mode, the height of a local surface fit or of the Poisson
+surface at the node (:mod:`oysterflow.clean`); nodes within ``rim`` of the
+outline (the line's ends, where the nearest points lie on the rim) are not
+measured, and nodes whose height jumps away from their neighbours (the
+paper's "unexpected or sudden jump in point height", from overhangs or
+outlines cutting the neighbouring surface) are dropped and counted. Such
+nodes are bridged by their neighbours (their height interpolated along the
+line, and beyond the last measured node following the slope of the end
+segment), so the LineString Z keeps the 2D line's ends on the outline;
+``length_3d`` is its length.
 
 Only the points within ``corridor`` of the central line can be the nearest
 point of a node, so cleaning and the KD-tree use just that strip of the
