@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 import shapely
+from _points_helpers import REALDATA
 
 from oysterflow.clean import Cleaning, OutlierTest
 from oysterflow.lift import Lifting, densify, height_jumps, lift_line, lift_shells
@@ -170,3 +171,21 @@ def test_fit_heights_on_a_noisy_plane_and_with_too_few_points():
         assert np.sqrt(np.mean(error**2)) < 0.3 * 0.0005 * (1 + degree) and (n > 6).all()
     z, n = fit_heights(np.array([[0.5, 0.5]]), pts, cKDTree(pts[:, :2]), 0.005)
     assert np.isnan(z[0]) and n[0] == 0
+
+
+@pytest.mark.skipif(not (REALDATA / "pdal-noise-dirty.las").exists(), reason="no real data")
+def test_every_cleaning_lifts_a_real_scan_shrunk_to_a_shell():
+    import laspy
+
+    las = laspy.read(REALDATA / "pdal-noise-dirty.las")        # PDAL's airborne sample
+    xyz = np.c_[las.x, las.y, las.z]
+    xyz = (xyz - xyz.min(axis=0)) * 0.1 / np.ptp(xyz[:, :2], axis=0).max()   # 10 cm across
+    c = np.median(xyz[:, :2], axis=0)
+    outline = shapely.box(c[0] - 0.04, c[1] - 0.02, c[0] + 0.04, c[1] + 0.02)
+    line = shapely.LineString([c - [0.04, 0], c + [0.04, 0]])
+    length = {mode: lift_shells(xyz, [outline], [line], Cleaning(mode))["length_3d"][0]
+              for mode in ("none", "surface", "poisson")}
+    # The surfaces smooth the terrain's roughness away, never below the 2D length.
+    assert 0.08 <= length["surface"] < length["none"]
+    assert 0.08 <= length["poisson"] < length["none"]
+    assert abs(length["surface"] - length["poisson"]) < 1e-4
