@@ -29,7 +29,7 @@ METHODS = {
     "none": Cleaning("none"),
     "outlier": Cleaning("outlier"),
     "surface": Cleaning("surface"),
-    "surface-quadric": Cleaning("surface", fit_degree=2, fit_radius=0.007),
+    "surface-plane": Cleaning("surface", fit_degree=1, fit_radius=0.005),
     "poisson": Cleaning("poisson"),
 }
 

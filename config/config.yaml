@@ -34,8 +34,8 @@ cleaning:
   poisson_trim: 0.05
   poisson_max_shift: 0.005        # m
   poisson_cell: 0.005             # m, target size of the finest Poisson cells
-  fit_radius: 0.005               # m, plan radius of the local surface fit at a node
-  fit_degree: 1                   # 1 = plane, 2 = quadric
+  fit_radius: 0.007               # m, plan radius of the local surface fit at a node
+  fit_degree: 2                   # 1 = plane, 2 = quadric
 
 lift:
   step: 0.01                      # m between central line nodes

@@ -75,8 +75,8 @@ class Cleaning:
     density_quantile: float = 0.05
     max_shift: float = 0.005
     cell: float = 0.005
-    fit_radius: float = 0.005
-    fit_degree: int = 1
+    fit_radius: float = 0.007
+    fit_degree: int = 2
 
     def __post_init__(self):
         if self.mode not in CLEANING_MODES:

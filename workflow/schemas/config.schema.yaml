@@ -146,12 +146,12 @@ properties:
         type: number
         exclusiveMinimum: 0
         description: plan radius of the points of the local surface fit at a node, m
-        default: 0.005
+        default: 0.007
       fit_degree:
         type: integer
         enum: [1, 2]
         description: local surface fit, 1 = plane, 2 = quadric
-        default: 1
+        default: 2
   lift:
     type: object
     additionalProperties: false
