@@ -29,7 +29,15 @@ import shapely
 from scipy.ndimage import median_filter
 from scipy.spatial import cKDTree
 
-from oysterflow.clean import FAST_BUILD, Cleaning, NativeCrash, OutlierTest, Worker, poisson_heights
+from oysterflow.clean import (
+    FAST_BUILD,
+    Cleaning,
+    NativeCrash,
+    OutlierTest,
+    Worker,
+    poisson_heights,
+    thinning,
+)
 from oysterflow.clip import CellIndex
 from oysterflow.surface import fit_heights
 
@@ -115,7 +123,9 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
         With mode ``surface``: each node takes the height of a robust local
         surface fit (:func:`oysterflow.surface.fit_heights`) through the
         points within ``fit.fit_radius`` (less near the outline: at most
-        ``RADIUS_TO_EDGE`` times the node's distance to it). With mode
+        ``RADIUS_TO_EDGE`` times the node's distance to it), the strip thinned
+        to about ten points per ``fit_radius`` squared
+        (:func:`oysterflow.clean.thinning`). With mode
         ``poisson``: the height of the Poisson surface through the points
         (:func:`oysterflow.clean.poisson_heights`) above or below the
         nearest point. A node without such a height takes the nearest point
@@ -154,6 +164,10 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
         # The fit's disc shrinks near the outline, where the surface bends to the rim.
         edge = _edge_distance(nodes, outline)
         radius = np.clip(RADIUS_TO_EDGE * edge, fit.fit_radius / 8, fit.fit_radius)
+        step = thinning(xyz, fit.fit_radius)  # a few dozen points per disc are plenty
+        if step > 1:
+            xyz = xyz[::step]
+            plan = cKDTree(xyz[:, :2], **FAST_BUILD)
         fitted, _ = fit_heights(nodes, xyz, plan, radius, fit.fit_degree)
         z = np.where(np.isnan(fitted), z, fitted)
         covered |= ~np.isnan(fitted)
