@@ -65,3 +65,27 @@ def test_a_native_crash_in_one_shell_keeps_every_row(steep_reef, monkeypatch):
     assert out["status"].tolist() == expected
     assert np.isnan(out["length_3d"][first])
     assert np.isfinite(np.delete(out["length_3d"], first)).all()
+
+
+def test_the_worker_ends_with_its_parent(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    script = ("import os, time\n"
+              "from oysterflow.clean import Worker\n"
+              "w = Worker(os.getpid)\n"
+              "print(w(), flush=True)\n"
+              "time.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    worker = int(parent.stdout.readline())
+    parent.kill()
+    parent.wait()
+    for _ in range(50):
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    os.kill(worker, signal.SIGKILL)
+    raise AssertionError("the worker outlived its killed parent")

@@ -356,12 +356,18 @@ class NativeCrash(RuntimeError):
 
 
 def _quiet():
-    """Send this process's standard output and error to /dev/null."""
+    """Send this process's standard output and error to /dev/null, and end it with
+    its parent (Linux: a killed tile job leaves no idle worker behind)."""
+    import ctypes
     import os
+    import signal
+    import sys
 
     null = os.open(os.devnull, os.O_WRONLY)
     os.dup2(null, 1)
     os.dup2(null, 2)
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 class Worker:
