@@ -2,13 +2,17 @@
 
 Step 7 of the paper gives every central-line node "the height value of the
 nearest clipped point". Here the 2D line is densified every ``step`` metres,
-each node takes the Z of the nearest (in plan) cleaned point of its shell,
-and nodes whose height jumps away from their neighbours (the paper's
-"unexpected or sudden jump in point height", from overhangs or outlines
-cutting the neighbouring surface) are dropped and counted. A dropped node is
-bridged by its neighbours (its height interpolated along the line, held level
-beyond the last measured node), so the LineString Z keeps the 2D line's ends
-on the outline; ``length_3d`` is its length.
+each node takes the Z of the nearest (in plan) inlier of its shell, or, by
+the cleaning mode, the height of a local surface fit or of the Poisson
+surface at the node (:mod:`oysterflow.clean`); nodes within ``rim`` of the
+outline (the line's ends, where the nearest points lie on the rim) are not
+measured, and nodes whose height jumps away from their neighbours (the
+paper's "unexpected or sudden jump in point height", from overhangs or
+outlines cutting the neighbouring surface) are dropped and counted. Such
+nodes are bridged by their neighbours (their height interpolated along the
+line, and beyond the last measured node following the slope of the end
+segment), so the LineString Z keeps the 2D line's ends on the outline;
+``length_3d`` is its length.
 
 Only the points within ``corridor`` of the central line can be the nearest
 point of a node, so cleaning and the KD-tree use just that strip of the
@@ -25,8 +29,20 @@ import shapely
 from scipy.ndimage import median_filter
 from scipy.spatial import cKDTree
 
-from oysterflow.clean import FAST_BUILD, Cleaning, OutlierTest, clean
+from oysterflow.clean import (
+    FAST_BUILD,
+    Cleaning,
+    NativeCrash,
+    OutlierTest,
+    Worker,
+    poisson_heights,
+    thinning,
+)
 from oysterflow.clip import CellIndex
+from oysterflow.surface import fit_heights
+
+RADIUS_TO_EDGE = 0.7  # largest fit radius, as a share of the node's distance to the outline
+POISSON_BATCH = 16  # shells per call of the Poisson worker (poisson_heights packs them)
 
 
 @dataclass(frozen=True)
@@ -46,6 +62,11 @@ class Lifting:
         Nodes in the running median (odd).
     min_points : int
         Fewer clipped points than this gives ``failed:no_points``.
+    rim : float
+        Nodes closer than this to the outline (the line's two ends) are not
+        measured: there the nearest points lie on the rim or beside the
+        crest, and the line would dip or rise at its tips; their height
+        follows the slope of the measured nodes next to them.
     """
 
     step: float = 0.01
@@ -53,6 +74,7 @@ class Lifting:
     jump: float = 0.01
     window: int = 5
     min_points: int = 10
+    rim: float = 0.002
 
 
 def densify(line, step: float) -> np.ndarray:
@@ -82,7 +104,8 @@ def height_jumps(z: np.ndarray, jump: float = 0.01, window: int = 5) -> np.ndarr
     return np.abs(z - median_filter(z, size=min(window, len(z)), mode="nearest")) > jump
 
 
-def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None):
+def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None,
+              fit: Cleaning | None = None, outline=None, worker=None):
     """Lift one 2D central line onto a shell's (cleaned) points.
 
     Parameters
@@ -96,6 +119,23 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
         Over ``xyz``: each node then takes the nearest *inlier*, and only the
         candidates near the nodes are tested (the same result as removing the
         outliers first, for a fraction of the cost).
+    fit : oysterflow.clean.Cleaning, optional
+        With mode ``surface``: each node takes the height of a robust local
+        surface fit (:func:`oysterflow.surface.fit_heights`) through the
+        points within ``fit.fit_radius`` (less near the outline: at most
+        ``RADIUS_TO_EDGE`` times the node's distance to it), the strip thinned
+        to about ten points per ``fit_radius`` squared
+        (:func:`oysterflow.clean.thinning`). With mode
+        ``poisson``: the height of the Poisson surface through the points
+        (:func:`oysterflow.clean.poisson_heights`) above or below the
+        nearest point. A node without such a height takes the nearest point
+        within ``corridor``, as without ``fit``.
+    outline : shapely.Polygon, optional
+        The shell's outline: nodes within ``lifting.rim`` of it are not
+        measured (their height is extrapolated from the measured nodes).
+    worker : callable, optional
+        Runs :func:`oysterflow.clean.poisson_heights` (e.g. a
+        :class:`oysterflow.clean.Worker`, in a separate process).
 
     Returns
     -------
@@ -116,28 +156,96 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
     >>> n, jumps, round(length, 4)
     (11, 0, 0.1118)
     """
-    nodes = densify(line, lifting.step)
-    if len(xyz) == 0:
+    nearest = nearest_heights(line, xyz, lifting, outliers)
+    if nearest is None:
         return None, 0, 0, np.nan
+    nodes, z, covered, plan = nearest
+    if fit is not None and fit.mode == "surface":
+        # The fit's disc shrinks near the outline, where the surface bends to the rim.
+        edge = _edge_distance(nodes, outline)
+        radius = np.clip(RADIUS_TO_EDGE * edge, fit.fit_radius / 8, fit.fit_radius)
+        step = thinning(xyz, fit.fit_radius)  # a few dozen points per disc are plenty
+        if step > 1:
+            xyz = xyz[::step]
+            plan = cKDTree(xyz[:, :2], **FAST_BUILD)
+        fitted, _ = fit_heights(nodes, xyz, plan, radius, fit.fit_degree)
+        z = np.where(np.isnan(fitted), z, fitted)
+        covered |= ~np.isnan(fitted)
+    elif fit is not None and fit.mode == "poisson":
+        fitted = (worker or poisson_heights)([(nodes, xyz, z)], fit)[0]
+        z = np.where(np.isnan(fitted), z, fitted)
+    return line_3d(nodes, z, covered, outline, lifting)
+
+
+def nearest_heights(line, xyz: np.ndarray, lifting: Lifting, outliers=None):
+    """The nodes of ``line`` and the height of each one's nearest (inlier) point.
+
+    Returns
+    -------
+    nodes : ndarray (m, 2)
+    z : ndarray (m,)
+    covered : ndarray of bool (m,)
+        Nodes with that point within ``lifting.corridor``.
+    plan : scipy.spatial.cKDTree
+        Over ``xyz[:, :2]``.
+
+    None when ``xyz`` is empty.
+    """
+    if len(xyz) == 0:
+        return None
+    nodes = densify(line, lifting.step)
     plan = cKDTree(xyz[:, :2], **FAST_BUILD)
     if outliers is None:
         distance, nearest = plan.query(nodes)
     else:
         distance, nearest = _nearest_inliers(plan, nodes, outliers, lifting.corridor)
-    covered = distance <= lifting.corridor
-    measured, z = np.flatnonzero(covered), xyz[nearest[covered], 2]
+    return nodes, xyz[nearest, 2], distance <= lifting.corridor, plan
+
+
+def _edge_distance(nodes, outline):
+    if outline is None:
+        return np.full(len(nodes), np.inf)
+    return shapely.distance(outline.boundary, shapely.points(nodes))
+
+
+def line_3d(nodes, z, covered, outline, lifting: Lifting):
+    """The 3D line from the nodes' heights (the tip rule, the jumps, the bridges).
+
+    Nodes within ``lifting.rim`` of ``outline`` and those not ``covered``
+    are not measured; height jumps are dropped; the rest is bridged
+    (:func:`bridge`). Returns what :func:`lift_line` does.
+    """
+    covered = covered & (_edge_distance(nodes, outline) >= lifting.rim)
+    measured, z = np.flatnonzero(covered), z[covered]
     jumps = height_jumps(z, lifting.jump, lifting.window)
     measured, z = measured[~jumps], z[~jumps]
     if len(measured) < 2:
         return None, len(measured), int(jumps.sum()), np.nan
-    # A dropped node is bridged by its neighbours: its height is interpolated
-    # along the line, and held level beyond the last measured node, so the 3D
-    # line keeps the 2D line's ends on the outline.
     along = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(nodes, axis=0), axis=1))]
-    xyz_line = np.c_[nodes, np.interp(along, along[measured], z)]
+    xyz_line = np.c_[nodes, bridge(along, along[measured], z)]
     steps = np.diff(xyz_line, axis=0)
     return (shapely.LineString(xyz_line), len(measured), int(jumps.sum()),
             float(np.linalg.norm(steps, axis=1).sum()))
+
+
+def bridge(along: np.ndarray, at: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Heights at every node from those measured at ``at`` (m along the line).
+
+    Between measured nodes the height is interpolated; beyond the first and
+    the last it follows the slope of the end segment, so the 3D line keeps
+    the 2D line's ends on the outline and an arched shell keeps its descent.
+
+    Examples
+    --------
+    >>> bridge(np.arange(5.0), np.array([1.0, 2.0, 3.0]), np.array([1.0, 3.0, 2.0])).tolist()
+    [-1.0, 1.0, 3.0, 2.0, 1.0]
+    """
+    out = np.interp(along, at, z)
+    if len(at) >= 2:
+        head, tail = along < at[0], along > at[-1]
+        out[head] = z[0] + (along[head] - at[0]) * (z[1] - z[0]) / (at[1] - at[0])
+        out[tail] = z[-1] + (along[tail] - at[-1]) * (z[-1] - z[-2]) / (at[-1] - at[-2])
+    return out
 
 
 def _nearest_inliers(plan, nodes, outliers, reach: float, candidates: int = 8):
@@ -168,7 +276,7 @@ def _nearest_inliers(plan, nodes, outliers, reach: float, candidates: int = 8):
     gap = np.hypot(*(plan.data[near] - nodes[owner]).T)
     first = np.lexsort((gap, owner))
     owner, near, gap = owner[first], near[first], gap[first]
-    lead = np.r_[True, owner[1:] != owner[:-1]]
+    lead = np.r_[True, owner[1:] != owner[:-1]][:len(owner)]  # no inlier left: none
     distance[owner[lead]], nearest[owner[lead]] = gap[lead], near[lead]
     return distance, nearest
 
@@ -233,7 +341,8 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
     -------
     dict of str -> ndarray
         ``status`` (``ok``, ``failed:no_points``, ``failed:too_few_nodes``,
-        or ``""`` where there was no 2D line to lift), ``n_points``,
+        ``failed:poisson`` where the Poisson worker process died twice, or
+        ``""`` where there was no 2D line to lift), ``n_points``,
         ``n_nodes``, ``n_jumps``, ``length_3d`` and ``geometry``.
     """
     cleaning = cleaning or Cleaning()
@@ -248,24 +357,63 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
         "geometry": np.full(n, None, dtype=object),
     }
     index = CellIndex(xyz)
-    for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
-        if outline is None or line is None:
-            continue
-        out["n_points"][i], strip = shell_points(index, outline, line, lifting)
-        if strip is None:
-            out["status"][i] = "failed:no_points"
-            continue
-        if cleaning.mode == "outlier":  # test only the points near the nodes
-            outliers = OutlierTest(strip, cleaning.k, cleaning.std_ratio)
-            lifted = lift_line(line, strip, lifting, outliers)
-        else:
-            lifted = lift_line(line, clean(strip, cleaning), lifting)
-        geometry, out["n_nodes"][i], out["n_jumps"][i], out["length_3d"][i] = lifted
-        out["geometry"][i] = geometry
-        out["status"][i] = "ok" if geometry is not None else "failed:too_few_nodes"
-        if report is not None and (i + 1) % 200 == 0:
-            report(f"lifted {i + 1} / {n} shells")
+    fit = cleaning if cleaning.mode == "surface" else None
+    batch = []  # Poisson: shells waiting for one call of the worker
+    with Worker(poisson_heights) as worker:
+        for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
+            if outline is None or line is None:
+                continue
+            out["n_points"][i], strip = shell_points(index, outline, line, lifting)
+            if strip is None:
+                out["status"][i] = "failed:no_points"
+                continue
+            # Only the points near the nodes are tested for outliers (lift_line).
+            outliers = (None if cleaning.mode == "none"
+                        else OutlierTest(strip, cleaning.k, cleaning.std_ratio))
+            if cleaning.mode == "poisson":
+                batch.append((i, strip, outline, nearest_heights(line, strip, lifting, outliers)))
+                if len(batch) == POISSON_BATCH:
+                    _lift_batch(batch, worker, cleaning, lifting, out)
+                    batch = []
+            else:
+                _store(out, i, lift_line(line, strip, lifting, outliers, fit, outline))
+            if report is not None and (i + 1) % 200 == 0:
+                report(f"lifted {i + 1} / {n} shells")
+        _lift_batch(batch, worker, cleaning, lifting, out)
     return out
+
+
+def _store(out, i, lifted):
+    geometry, out["n_nodes"][i], out["n_jumps"][i], out["length_3d"][i] = lifted
+    out["geometry"][i] = geometry
+    out["status"][i] = "ok" if geometry is not None else "failed:too_few_nodes"
+
+
+def _lift_batch(batch, worker, cleaning, lifting, out):
+    """Lift shells ``(i, strip, outline, nearest_heights)`` on one Poisson call.
+
+    If the worker dies on the batch, each shell is tried alone; one whose
+    worker dies twice gets ``failed:poisson``.
+    """
+    batch = [b for b in batch if b[3] is not None]
+    if not batch:
+        return
+    strips = [(near[0], strip, near[1]) for _, strip, _, near in batch]
+    try:
+        heights = worker(strips, cleaning)
+    except NativeCrash:
+        heights = []
+        for one in strips:
+            try:
+                heights.append(worker([one], cleaning)[0])
+            except NativeCrash:
+                heights.append(None)
+    for (i, _, outline, (nodes, z, covered, _)), fitted in zip(batch, heights, strict=True):
+        if fitted is None:
+            out["status"][i] = "failed:poisson"
+            continue
+        _store(out, i, line_3d(nodes, np.where(np.isnan(fitted), z, fitted), covered,
+                               outline, lifting))
 
 
 def shell_points(index: CellIndex, outline, line, lifting: Lifting):

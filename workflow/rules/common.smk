@@ -163,6 +163,12 @@ def cleaning_options():
                 c["poisson_trim"],
                 "--poisson-max-shift",
                 c["poisson_max_shift"],
+                "--poisson-cell",
+                c["poisson_cell"],
+                "--fit-radius",
+                c["fit_radius"],
+                "--fit-degree",
+                c["fit_degree"],
             ],
         )
     )
@@ -201,8 +207,10 @@ def lift_options():
                 c["jump"],
                 "--min-points",
                 c["min_points"],
-                "--bed-ring-width",  # the tile job's bed fit
-                config["metrics"]["bed_ring_width"],
+                "--rim",
+                c["rim"],
+                "--bed-ring-width",
+                config["metrics"]["bed_ring_width"],  # the tile job's bed fit
             ],
         )
     )
