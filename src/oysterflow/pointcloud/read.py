@@ -87,6 +87,16 @@ def iter_records(path, chunk_size: int = DEFAULT_CHUNK, start: int = 0, stop=Non
         raise OysterflowError(f"{path}: cannot decode points: {exc}") from None
 
 
+def laz_chunks(path, count: int):
+    """The laszip VLR's data, the points and bytes of each chunk, and the byte
+    where the first chunk starts, for a LAZ file that passed ``check_file``."""
+    vlr, table, first_byte = laz_layout(path, count)
+    points, sizes = np.array(table, dtype=np.int64).reshape(-1, 2).T
+    # A fixed-size table gives every chunk the nominal size; the last one holds the rest.
+    points = np.minimum(points, np.maximum(count - np.r_[0, np.cumsum(points)[:-1]], 0))
+    return vlr, points, sizes, first_byte
+
+
 def _iter_laz(path, header, chunk_size: int, start: int, stop: int):
     """Records of points ``start .. stop - 1`` of a LAZ file, decoded one chunk ahead.
 
@@ -101,11 +111,7 @@ def _iter_laz(path, header, chunk_size: int, start: int, stop: int):
 
     import lazrs
 
-    vlr, table, first_byte = laz_layout(path, header.point_count)
-    points, sizes = np.array(table, dtype=np.int64).reshape(-1, 2).T
-    # A fixed-size table gives every chunk the nominal size; the last one holds the rest.
-    count = header.point_count
-    points = np.minimum(points, np.maximum(count - np.r_[0, np.cumsum(points)[:-1]], 0))
+    vlr, points, sizes, first_byte = laz_chunks(path, header.point_count)
     dtype = header.point_format.dtype()
     selection = None
     if header.point_format.id >= 6:

@@ -91,13 +91,14 @@ def part_range(path, part: int, n_parts: int) -> tuple[int, int]:
     decodes a chunk that another part decodes too.
     """
     from oysterflow import pointcloud
+    from oysterflow.pointcloud.read import laz_chunks
 
     f = pointcloud.check_file(path)
     if not 0 <= part < n_parts:
         raise OysterflowError(f"part {part} of {n_parts} does not exist")
     cuts = np.linspace(0, f.point_count, n_parts + 1).astype(np.int64)
     if f.compressed and n_parts > 1:
-        _, points, _, _ = pointcloud._laz_layout(f.path, f.point_count)
+        _, points, _, _ = laz_chunks(f.path, f.point_count)
         ends = np.r_[0, np.cumsum(points)]
         cuts = ends[np.searchsorted(ends, cuts)]  # each cut moved to the next chunk start
         cuts[-1] = f.point_count
