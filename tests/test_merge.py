@@ -8,6 +8,7 @@ import shapely
 
 from oysterflow import geoparquet, synth
 from oysterflow.cli import main
+from oysterflow.errors import OysterflowError
 
 CRS = "EPSG:25833"
 
@@ -147,3 +148,99 @@ def test_merge_adds_length_intervals_and_qa_score(reef_tiles):
     assert np.median(qa[ok & (arch > 0.2)]) > np.median(qa[ok & (arch < 0.1)])
     assert run_merge(tmp, paths, "--outlines", str(tmp / "outlines.gpkg"),
                      "--uncertainty-draws", "1") == 2
+
+
+def _summary_values(columns):
+    from oysterflow import reef
+
+    rows = reef.summary(columns)
+    return dict(zip(rows["quantity"], rows["value"], strict=True))
+
+
+def test_orientation_statistics_count_complete_shells_only():
+    # Complete shells point north-east (45°) and plunge 10°; the fragments point
+    # south-east and plunge 60°: they must leave the mean direction and plunge alone.
+    from oysterflow import metrics
+
+    rng = np.random.default_rng(3)
+    n, fragments = 30, 10
+    azimuth = np.r_[45 + rng.normal(0, 5, n - fragments), np.full(fragments, 135.0)]
+    plunge = np.r_[np.full(n - fragments, 10.0), np.full(fragments, 60.0)]
+    complete = np.arange(n) < n - fragments
+    columns = {"status": np.full(n, "ok"), "complete": complete, "azimuth": azimuth,
+               "plunge": plunge, "length_2d": np.full(n, 0.3), "length_3d": np.full(n, 0.31)}
+    shown = _summary_values(columns)
+    mean, r, p = metrics.rayleigh(azimuth[complete])
+    assert shown["azimuth_mean"] == pytest.approx(mean)
+    assert shown["azimuth_resultant_length"] == pytest.approx(r)
+    assert abs(shown["azimuth_mean"] - 45) < 5
+    assert shown["mean_plunge"] == pytest.approx(10.0)
+    # without the complete column every object counts
+    del columns["complete"]
+    shown = _summary_values(columns)
+    assert shown["mean_plunge"] == pytest.approx((20 * 10 + 10 * 60) / 30)
+    assert shown["azimuth_mean"] > 50
+
+
+def test_the_library_merges_without_the_command(reef_tiles):
+    from oysterflow import reef
+    from oysterflow.outlines import read_outlines
+
+    tmp, paths, reef_, arch, l3 = reef_tiles
+    table, geometry, _ = reef.read_tiles(paths)
+    settings = reef.Settings(overlap_field="overlap", uncertainty_draws=0)
+    outlines = read_outlines(tmp / "outlines.gpkg", keep_fields=settings.fields)
+    columns, lines = reef.shells_table(table, geometry, settings, outlines)
+    order = np.argsort(reef_["shell_id"])
+    assert np.asarray(columns["shell_id"]).tolist() == reef_["shell_id"][order].tolist()
+    np.testing.assert_allclose(columns["feret_length"],
+                               reef_["length"][order], rtol=0.1)
+    assert "length_2d_lo" not in columns
+    with pytest.raises(OysterflowError, match="no row"):
+        reef.shells_table(table.slice(0, 50), geometry[:50], settings, outlines)
+
+
+def test_settings_refuse_a_single_draw():
+    from oysterflow import reef
+
+    with pytest.raises(OysterflowError, match="uncertainty_draws"):
+        reef.Settings(uncertainty_draws=1)
+
+
+def test_a_reef_where_every_shell_failed_runs_to_the_end(reef_tiles, capsys):
+    tmp, _, reef_, _, _ = reef_tiles
+    n = len(reef_["shell_id"])
+    columns = {"shell_id": reef_["shell_id"], "status": np.full(n, "failed:no_points",
+                                                                dtype=object),
+               "length_2d": np.full(n, np.nan), "length_3d": np.full(n, np.nan),
+               "area": shapely.area(reef_["outline"]), "max_width": np.full(n, np.nan),
+               "tile": np.full(n, "0_0", dtype=object)}
+    tile = tmp / "failed.parquet"
+    geoparquet.write(tile, columns, np.full(n, None, dtype=object), CRS)
+    reference = tmp / "reference.gpkg"
+    pyogrio.raw.write(reference, shapely.to_wkb(reef_["reference_line"]), [reef_["shell_id"]],
+                      ["shell_id"], geometry_type="LineString", crs=CRS)
+    outlines = str(tmp / "outlines.gpkg")
+    shells = str(tmp / "shells.parquet")
+    assert run_merge(tmp, [str(tile)], "--outlines", outlines, "--overlap-field",
+                     "overlap") == 0
+    shown = dict(zip(*_read_csv(tmp / "reef_summary.csv"), strict=True))
+    assert shown["n_ok"] == 0 and shown["n_failed:no_points"] == n
+    assert shown["mean_length_3d"] is None and shown["azimuth_mean"] is None  # empty: NaN
+    assert main(["evaluate", shells, "--reference", str(reference),
+                 "--out-dir", str(tmp / "evaluation")]) == 0
+    unmatched = pyarrow.csv.read_csv(tmp / "evaluation" / "unmatched.csv").to_pydict()
+    assert unmatched["reason"] == ["no_extracted_line"] * n
+    assert main(["carbonate", shells, "-o", str(tmp / "carbonate.csv")]) == 0
+    carbonate = pyarrow.csv.read_csv(tmp / "carbonate.csv").to_pydict()
+    assert carbonate["table"] == ["total"]  # no tile or class row without a measured shell
+    assert carbonate["n_shells"][0] == 0 and carbonate["n_not_measured"][0] == n
+    assert main(["plots", shells, "--out-dir", str(tmp / "plots"), "--outlines", outlines,
+                 "--evaluation", str(tmp / "evaluation")]) == 0
+    assert len(list((tmp / "plots").glob("*.png"))) == 10
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def _read_csv(path):
+    t = pyarrow.csv.read_csv(path).to_pydict()
+    return t["quantity"], t["value"]
