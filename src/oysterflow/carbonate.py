@@ -26,9 +26,11 @@ labelled example values (see its comment); fit your own with
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
 
 import numpy as np
+import shapely
 
 from oysterflow.errors import OysterflowError
 
@@ -84,8 +86,36 @@ class Coefficients:
 #: al. (2016) report, with the largest Stetten shells (0.58 m) about 15 years
 #: old (a 0.268 m shell: 669 g, 4.4 years). mass_b = 2.5 lies in the usual
 #: range of bivalve shell allometries (2-3).
-EXAMPLE = Coefficients(mass_a=18000.0, mass_b=2.5, l_inf=0.75, k=0.10, t0=0.0,
-                       relation="mass", density=2.71, example=True)
+EXAMPLE = Coefficients(mass_a=18000.0, mass_b=2.5, l_inf=0.75, k=0.10, example=True)
+
+
+@dataclass(frozen=True)
+class Tables:
+    """The keys of the config's ``carbonate:`` section that set up the tables
+    rather than the model (and the options of ``oysterflow carbonate``).
+
+    Attributes
+    ----------
+    size_class : float
+        Width of the size classes, m.
+    age_class : float
+        Width of the age classes, years.
+    reef_area_m2 : float or None
+        Outlined reef area, m², for the production per m²; None: the convex
+        hull of the central lines (:func:`reef_area`).
+    length_column : str
+        The shells table's length used: ``length_3d`` or ``length_2d``.
+    """
+
+    size_class: float = 0.05
+    age_class: float = 1.0
+    reef_area_m2: float | None = None
+    length_column: str = "length_3d"
+
+    def __post_init__(self):
+        for key in ("size_class", "age_class"):
+            if not float(getattr(self, key)) > 0:
+                raise OysterflowError(f"{key} must be > 0, got {getattr(self, key)}")
 
 
 def shell_mass(length_m, coefficients: Coefficients = EXAMPLE):
@@ -155,8 +185,9 @@ FRAGMENT_NOTE = ("fragments: counted apart, outside mass, age and production (a 
 
 
 def reef_tables(length_m, tile=None, coefficients: Coefficients = EXAMPLE, *,
-                reef_area_m2: float | None = None, size_class: float = 0.05,
-                age_class: float = 1.0, complete=None, outline_area=None) -> dict:
+                reef_area_m2: float | None = None, size_class: float = Tables.size_class,
+                age_class: float = Tables.age_class, complete=None,
+                outline_area=None) -> dict:
     """Reef-wide carbonate tables, stacked in one long table.
 
     Parameters
@@ -288,8 +319,77 @@ class AllometryFit:
     confidence: float
 
 
+CONFIDENCE = 0.95  # level of the fit's confidence intervals
+#: Specimen CSV columns: the length (and its unit in m), the measured value
+LENGTH_COLUMNS = {"length_m": 1.0, "length_cm": 0.01, "length_mm": 0.001}
+VALUE_COLUMNS = {"mass_g": "mass", "volume_cm3": "volume"}
+
+
+def read_specimens(path):
+    """Lengths (m), values and the relation ('mass' or 'volume') of a specimen CSV.
+
+    The CSV needs one length column of :data:`LENGTH_COLUMNS` and one value
+    column of :data:`VALUE_COLUMNS`; a missing, zero or negative value is an
+    error naming its lines.
+    """
+    import pyarrow as pa
+    import pyarrow.csv
+
+    path = Path(path)
+    if not path.exists():
+        raise OysterflowError(f"specimen file not found: {path}")
+    try:
+        table = pyarrow.csv.read_csv(path)
+    except pa.ArrowInvalid as exc:
+        raise OysterflowError(f"cannot read specimen CSV {path}: {exc}") from None
+    names = table.column_names
+    length_col = next((c for c in LENGTH_COLUMNS if c in names), None)
+    value_col = next((c for c in VALUE_COLUMNS if c in names), None)
+    if length_col is None or value_col is None:
+        raise OysterflowError(
+            f"{path} needs a length column ({', '.join(LENGTH_COLUMNS)}) and a "
+            f"{' or '.join(VALUE_COLUMNS)} column; it has {names}")
+    try:
+        length = table.column(length_col).to_numpy(zero_copy_only=False).astype(float)
+        value = table.column(value_col).to_numpy(zero_copy_only=False).astype(float)
+    except (ValueError, TypeError) as exc:
+        raise OysterflowError(f"{path}: {length_col} and {value_col} must be numbers: {exc}"
+                              ) from None
+    bad = np.flatnonzero(~(np.isfinite(length) & np.isfinite(value) & (length > 0)
+                           & (value > 0)))
+    if len(bad):
+        rows = ", ".join(str(r + 2) for r in bad[:20])  # +2: header line, 1-based
+        raise OysterflowError(f"{path}: lines {rows} have a missing, zero or negative "
+                              f"{length_col} or {value_col}")
+    return length * LENGTH_COLUMNS[length_col], value, VALUE_COLUMNS[value_col]
+
+
+def fit_to_yaml(fit: AllometryFit, source, density: float = Coefficients.density) -> str:
+    """The fit as the config's ``carbonate:`` section, its statistics as comments."""
+    import yaml
+
+    level = f"{fit.confidence:.0%}"
+    section = {"relation": fit.relation, "mass_a": _round(fit.mass_a),
+               "mass_b": _round(fit.mass_b)}
+    if fit.relation == "volume":
+        section["density"] = density
+    comments = [
+        f"# fitted by `oysterflow calibrate {source}` from {fit.n} specimens",
+        f"# {'mass [g]' if fit.relation == 'mass' else 'volume [cm3]'} = "
+        "mass_a * (length [m])^mass_b",
+        f"# mass_a {level} CI: [{fit.a_ci[0]:.6g}, {fit.a_ci[1]:.6g}]",
+        f"# mass_b {level} CI: [{fit.b_ci[0]:.6g}, {fit.b_ci[1]:.6g}]",
+        f"# R^2 (log-log): {fit.r2:.4f}; residual sd (natural log): {fit.residual_sd:.4f}",
+    ]
+    return "\n".join(comments) + "\n" + yaml.safe_dump({"carbonate": section}, sort_keys=False)
+
+
+def _round(value):
+    return float(f"{value:.6g}")
+
+
 def fit_allometry(length_m, value, relation: str = "mass",
-                  confidence: float = 0.95) -> AllometryFit:
+                  confidence: float = CONFIDENCE) -> AllometryFit:
     """Fit ``value = mass_a * (L [m]) ** mass_b`` by least squares on the logarithms.
 
     Parameters
@@ -369,3 +469,124 @@ def coefficients_from_mapping(mapping: dict | None, base: Coefficients = EXAMPLE
         raise OysterflowError(f"carbonate coefficients must be numbers: {exc}") from None
     result = replace(base, example=False, **values)
     return replace(result, example=result == replace(EXAMPLE, example=False))
+
+
+def load_section(path) -> dict:
+    """The ``carbonate:`` mapping of a YAML file (the workflow config or
+    ``oysterflow calibrate``'s output); empty when it has none."""
+    import yaml
+
+    path = Path(path)
+    if not path.exists():
+        raise OysterflowError(f"coefficient file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise OysterflowError(f"{path} is not valid YAML: {exc}") from None
+    section = data.get("carbonate", {}) if isinstance(data, dict) else None
+    if not isinstance(section, dict):
+        raise OysterflowError(f"{path}: 'carbonate' must be a mapping of coefficients")
+    return section
+
+
+def settings_from_mapping(mapping: dict | None) -> tuple[Coefficients, Tables]:
+    """Coefficients (over :data:`EXAMPLE`) and table settings from a ``carbonate:``
+    mapping; unset (None) values keep their defaults.
+
+    Examples
+    --------
+    >>> c, t = settings_from_mapping({"mass_a": 20000, "size_class": 0.1, "k": None})
+    >>> c.mass_a, c.k, t.size_class, t.age_class
+    (20000.0, 0.1, 0.1, 1.0)
+    """
+    mapping = {k: v for k, v in (mapping or {}).items() if v is not None}
+    table_keys = {f.name for f in fields(Tables)}
+    tables = Tables(**{k: v for k, v in mapping.items() if k in table_keys})
+    coefficients = coefficients_from_mapping(
+        {k: v for k, v in mapping.items() if k not in table_keys})
+    return coefficients, tables
+
+
+def label(c: Coefficients) -> str:
+    """The coefficients in one line, EXAMPLE values labelled so.
+
+    Examples
+    --------
+    >>> label(EXAMPLE)
+    'EXAMPLE (not fitted) mass: mass_a=18000 mass_b=2.5 l_inf=0.75 m k=0.1/yr t0=0 yr'
+    """
+    return (f"{'EXAMPLE (not fitted) ' if c.example else ''}{c.relation}: mass_a={c.mass_a:g} "
+            f"mass_b={c.mass_b:g}"
+            f"{f' density={c.density:g}' if c.relation == 'volume' else ''} "
+            f"l_inf={c.l_inf:g} m k={c.k:g}/yr t0={c.t0:g} yr")
+
+
+def reef_area(lines) -> float:
+    """Area of the convex hull of the central lines, m² (NaN without any line).
+
+    Stands in for the outlined reef area when it is not given.
+
+    Examples
+    --------
+    >>> reef_area([shapely.LineString([(0, 0), (2, 0)]), None,
+    ...            shapely.LineString([(0, 1), (1, 1)])])  # a trapezoid
+    1.5
+    """
+    lines = np.asarray(lines, dtype=object)
+    present = lines[~shapely.is_missing(lines)]
+    if not len(present):
+        return np.nan
+    return float(shapely.convex_hull(shapely.multilinestrings(present)).area)
+
+
+def shell_columns(table, length_column: str = Tables.length_column, source="shells") -> dict:
+    """The columns of a shells table (``oysterflow merge``) the chain uses.
+
+    Returns ``length`` (m, NaN for a shell whose status is not ``ok``) and, where
+    the table has them, ``tile``, ``complete`` and ``outline_area``; an absent
+    column is None.
+    """
+    names = table.column_names
+
+    def column(name):
+        return table.column(name).to_numpy(zero_copy_only=False) if name in names else None
+
+    if length_column not in names:
+        raise OysterflowError(f"{source} has no column {length_column!r}; its columns are "
+                              f"{names}")
+    length = column(length_column).astype(float)
+    status = column("status")
+    if status is not None:
+        length = np.where(status == "ok", length, np.nan)
+    complete, area = column("complete"), column("area")
+    return {"length": length, "tile": column("tile"),
+            "complete": None if complete is None else complete.astype(bool),
+            "outline_area": None if area is None else area.astype(float)}
+
+
+def shells_tables(shells: dict, coefficients: Coefficients, tables: Tables,
+                  reef_area_m2: float) -> dict:
+    """:func:`reef_tables` of :func:`shell_columns`' columns, with the length
+    column and the coefficients' :func:`label` on every row."""
+    result = reef_tables(shells["length"], shells["tile"], coefficients,
+                         reef_area_m2=reef_area_m2, size_class=float(tables.size_class),
+                         age_class=float(tables.age_class), complete=shells["complete"],
+                         outline_area=shells["outline_area"])
+    n = len(result["table"])
+    result["length_column"] = np.full(n, tables.length_column, dtype=object)
+    result["coefficients"] = np.full(n, label(coefficients), dtype=object)
+    return result
+
+
+def shells_per_shell(shell_id, shells: dict, coefficients: Coefficients) -> dict:
+    """Per-shell length, mass, age and production; a fragment has no mass or age."""
+    out = {"shell_id": shell_id}
+    if shells["tile"] is not None:
+        out["tile"] = shells["tile"]
+    length = shells["length"]
+    out["length_m"] = length
+    if shells["complete"] is not None:
+        out["complete"] = shells["complete"]
+        length = np.where(shells["complete"], length, np.nan)
+    out.update(per_shell(length, coefficients))
+    return out

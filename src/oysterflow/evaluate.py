@@ -16,6 +16,7 @@ orthophoto or DSM, so a 3D extracted line is projected first.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +25,31 @@ import shapely
 
 from oysterflow.errors import OysterflowError
 
-# Paper, section 3.1: 6 buffers of 0.5 cm around the reference central line.
-RING_WIDTH = 0.005
-N_RINGS = 6
+
+@dataclass(frozen=True)
+class Settings:
+    """The buffers of the centring test: the keys of the workflow config's
+    ``evaluation:`` section and the options of ``oysterflow evaluate``.
+
+    Attributes
+    ----------
+    ring_width : float
+        Width of each buffer ring around the reference line, m (paper,
+        section 3.1: 0.5 cm).
+    rings : int
+        Number of rings (paper: 6).
+    """
+
+    ring_width: float = 0.005
+    rings: int = 6
+
+    def __post_init__(self):
+        if not self.ring_width > 0 or self.rings < 1:
+            raise OysterflowError("ring_width must be > 0 and rings >= 1")
+
+
+RING_WIDTH = Settings.ring_width
+RINGS = Settings.rings
 
 
 def read_reference(path, layer=None, id_field: str | None = None, keep_fields=()) -> dict:
@@ -106,8 +129,65 @@ def _keys(ids):
     return ids.astype(str)
 
 
+def check_crs(lines_crs, reference_crs, lines="the central lines",
+              reference="the reference lines"):
+    """A clear error when both CRSs are known and differ (lines are compared as drawn)."""
+    if lines_crs is not None and reference_crs is not None and not lines_crs.equals(
+            reference_crs, ignore_axis_order=True):
+        raise OysterflowError(
+            f"the reference lines ({reference}) are in {reference_crs.name}, the central "
+            f"lines ({lines}) in {lines_crs.name}; reproject the references first")
+
+
+def convexity_of(ids, name, columns: dict, reference: dict, outlines=None,
+                 required: bool = False, what: str = "the central lines"):
+    """Convexity (up/down) per shell, looked up in the lines' own columns, then
+    the reference file's attributes, then the outlines' attributes.
+
+    Parameters
+    ----------
+    ids : array
+        Shell ids of the lines.
+    name : str
+        The convexity field.
+    columns : dict of str -> array
+        The lines' own columns, one value per id.
+    reference : dict
+        :func:`read_reference`'s result (read with ``keep_fields="all"``).
+    outlines : callable, optional
+        Returns an :class:`oysterflow.outlines.Outlines` read with every field;
+        called only when neither of the others has the field.
+    required : bool
+        The field was named: not finding it is an error rather than no groups.
+    what : str
+        Names the sources in that error.
+
+    Returns
+    -------
+    ndarray of object
+        The convexity of each id; ``""`` where unknown.
+    """
+    if name in columns:
+        return np.asarray(columns[name]).astype(object)
+    if name in reference["attributes"]:
+        return _matched(ids, reference["ids"], reference["attributes"][name])
+    if outlines is not None:
+        found = outlines()
+        if name in found.attributes:
+            return _matched(ids, found.ids, found.attributes[name])
+    if required:
+        raise OysterflowError(f"convexity field {name!r} is not found in {what}")
+    return np.full(len(ids), "", dtype=object)
+
+
+def _matched(ids, source_ids, values):
+    index = match(ids, source_ids)
+    values = np.asarray(values, dtype=object)
+    return np.where(index >= 0, values[np.maximum(index, 0)], "")
+
+
 def evaluate_lines(ids, extracted, reference: dict, convexity=None, partial: bool = False,
-                   ring_width: float = RING_WIDTH, n_rings: int = N_RINGS,
+                   ring_width: float = RING_WIDTH, rings: int = RINGS,
                    complete=None) -> dict:
     """Match extracted lines with references by id and compute every table.
 
@@ -155,7 +235,7 @@ def evaluate_lines(ids, extracted, reference: dict, convexity=None, partial: boo
     kept = ~fragment
     per_shell = compare(ids[kept], extracted[kept], ref_lines[kept],
                         None if convexity is None else np.asarray(convexity, dtype=object)[kept],
-                        ring_width, n_rings)
+                        ring_width, rings)
     no_ref = shapely.is_missing(ref_lines) & kept
     no_line = shapely.is_missing(extracted) & ~shapely.is_missing(ref_lines) & kept
     unmatched_ids = [ids[fragment], ids[no_ref], ids[no_line]]
@@ -175,7 +255,7 @@ def evaluate_lines(ids, extracted, reference: dict, convexity=None, partial: boo
     }
 
 
-def ring_shares(extracted, reference, ring_width: float = RING_WIDTH, n_rings: int = N_RINGS):
+def ring_shares(extracted, reference, ring_width: float = RING_WIDTH, rings: int = RINGS):
     """Length of each extracted line inside growing buffers around its reference.
 
     Parameters
@@ -183,14 +263,14 @@ def ring_shares(extracted, reference, ring_width: float = RING_WIDTH, n_rings: i
     extracted, reference : arrays of shapely LineString, same length
     ring_width : float
         Buffer step, m (paper: 0.005).
-    n_rings : int
+    rings : int
         Number of buffers (paper: 6, so up to 3 cm).
 
     Returns
     -------
-    ndarray, shape (n, n_rings)
+    ndarray, shape (n, rings)
         Length (m) of the extracted line within ``k * ring_width`` of the
-        reference, k = 1..n_rings (cumulative). Differences along axis 1 give
+        reference, k = 1..rings (cumulative). Differences along axis 1 give
         the length in each ring.
 
     Examples
@@ -201,14 +281,14 @@ def ring_shares(extracted, reference, ring_width: float = RING_WIDTH, n_rings: i
     array([0., 1., 1., 1., 1., 1.])
     """
     n = len(extracted)
-    radii = ring_width * np.arange(1, n_rings + 1)
-    buffers = shapely.buffer(np.repeat(reference, n_rings), np.tile(radii, n), quad_segs=8)
-    inside = shapely.intersection(np.repeat(shapely.force_2d(extracted), n_rings), buffers)
-    return shapely.length(inside).reshape(n, n_rings)
+    radii = ring_width * np.arange(1, rings + 1)
+    buffers = shapely.buffer(np.repeat(reference, rings), np.tile(radii, n), quad_segs=8)
+    inside = shapely.intersection(np.repeat(shapely.force_2d(extracted), rings), buffers)
+    return shapely.length(inside).reshape(n, rings)
 
 
 def compare(ids, extracted, reference, convexity=None, ring_width: float = RING_WIDTH,
-            n_rings: int = N_RINGS) -> dict:
+            rings: int = RINGS) -> dict:
     """Per-shell comparison of extracted and reference central lines.
 
     Parameters
@@ -243,10 +323,10 @@ def compare(ids, extracted, reference, convexity=None, ring_width: float = RING_
     both = ~shapely.is_missing(extracted) & ~shapely.is_missing(reference)
     extracted, reference = extracted[both], reference[both]
     length = shapely.length(extracted)
-    within = ring_shares(extracted, reference, ring_width, n_rings)
+    within = ring_shares(extracted, reference, ring_width, rings)
     with np.errstate(divide="ignore", invalid="ignore"):
         cum = within / length[:, None]
-    rings = np.diff(cum, axis=1, prepend=0.0)
+    share = np.diff(cum, axis=1, prepend=0.0)
     out = {
         "shell_id": ids[both],
         "convexity": (np.asarray(convexity, dtype=object)[both] if convexity is not None
@@ -255,10 +335,10 @@ def compare(ids, extracted, reference, convexity=None, ring_width: float = RING_
         "length_reference": shapely.length(reference),
     }
     out["ratio"] = out["length_extracted"] / out["length_reference"]
-    for k in range(n_rings):
+    for k in range(rings):
         out[f"within_{k + 1}"] = cum[:, k]
-    for k in range(n_rings):
-        out[f"ring_{k + 1}"] = rings[:, k]
+    for k in range(rings):
+        out[f"ring_{k + 1}"] = share[:, k]
     out["beyond"] = 1.0 - cum[:, -1]
     return out
 
@@ -321,21 +401,21 @@ def buffer_table(per_shell: dict, ring_width: float = RING_WIDTH) -> dict:
     >>> t["share"].tolist(), t["cumulative"].tolist()
     ([0.25, 0.75, 0.0], [0.25, 1.0, 1.0])
     """
-    n_rings = sum(1 for k in per_shell if k.startswith("within_"))
+    rings = sum(1 for k in per_shell if k.startswith("within_"))
     length = per_shell["length_extracted"]
     rows = []
     for group, mask in _groups(per_shell["convexity"]):
         total = length[mask].sum()
         cum = np.array([(per_shell[f"within_{k + 1}"][mask] * length[mask]).sum()
-                        for k in range(n_rings)]) / total if total > 0 else np.full(n_rings,
+                        for k in range(rings)]) / total if total > 0 else np.full(rings,
                                                                                      np.nan)
         share = np.diff(cum, prepend=0.0)
-        for k in range(n_rings):
+        for k in range(rings):
             rows.append({"group": group, "n": int(mask.sum()), "ring": str(k + 1),
                          "inner_m": k * ring_width, "outer_m": (k + 1) * ring_width,
                          "share": share[k], "cumulative": cum[k]})
         rows.append({"group": group, "n": int(mask.sum()), "ring": "beyond",
-                     "inner_m": n_rings * ring_width, "outer_m": np.inf,
+                     "inner_m": rings * ring_width, "outer_m": np.inf,
                      "share": 1.0 - cum[-1], "cumulative": 1.0})
     return _columns(rows)
 

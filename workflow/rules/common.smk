@@ -344,31 +344,47 @@ def tile_tables(wildcards):
     return [f"{TILES_DIR}/{tile}/{tile_digest(tile)}.parquet" for tile in tiles(wildcards)]
 
 
-def metric_options():
-    c = config["metrics"]
-    opts = ["--curved-threshold", str(c["curved_threshold"])]
-    if c["overlap_field"]:
-        opts += ["--overlap-field", c["overlap_field"]]
-    if c["convexity_field"]:
-        opts += ["--convexity-field", c["convexity_field"]]
-    if c["complete_field"]:
-        opts += ["--complete-field", c["complete_field"]]
-    opts += [
-        "--digitising-error",
-        str(c["digitising_error"]),
-        "--uncertainty-draws",
-        str(c["uncertainty_draws"]),
-    ]
+def _setting_flags(section, keys):
+    """`--key value` for each key of the config section that is set: the flag is
+    the key, and an unset key leaves the command's default (its dataclass's)."""
+    opts = []
+    for key in keys:
+        value = config.get(section, {}).get(key)
+        if value is not None:
+            opts += [f"--{key.replace('_', '-')}", str(value)]
     return shlex.join(opts)
+
+
+def metric_options():
+    """The merge's settings (oysterflow.reef.Settings)."""
+    return _setting_flags(
+        "metrics",
+        [
+            "curved_threshold",
+            "overlap_field",
+            "convexity_field",
+            "complete_field",
+            "digitising_error",
+            "uncertainty_draws",
+        ],
+    )
+
+
+def evaluation_options():
+    """The buffer rings (oysterflow.evaluate.Settings) and the convexity field."""
+    return " ".join(
+        o
+        for o in (
+            _setting_flags("metrics", ["convexity_field"]),
+            _setting_flags("evaluation", ["ring_width", "rings"]),
+        )
+        if o
+    )
 
 
 def carbonate_options():
-    opts = []
-    for key, value in config["carbonate"].items():
-        if value is not None:
-            flag = key.replace("_", "-")
-            opts += [f"--{flag}", str(value)]
-    return shlex.join(opts)
+    """oysterflow.carbonate.Coefficients and Tables, keyed as the config."""
+    return _setting_flags("carbonate", list(config.get("carbonate", {})))
 
 
 # What each figure draws besides the shells table (oysterflow.cli.plots).
@@ -414,7 +430,9 @@ def plot_options(wildcards, input):
     if "evaluation" in input.keys():
         opts += ["--evaluation", os.path.dirname(input.evaluation)]
     layer = outline_options() if "outlines" in input.keys() else ""
-    return " ".join(part for part in (shlex.join(opts), layer) if part)
+    # the flag threshold the figures name
+    threshold = _setting_flags("metrics", ["curved_threshold"])
+    return " ".join(part for part in (shlex.join(opts), layer, threshold) if part)
 
 
 def final_outputs():

@@ -53,19 +53,7 @@ rule evaluate:
     params:
         out_dir=lambda wildcards, output: os.path.dirname(output[0]),
         outline_options=outline_options(),
-        convexity=(
-            shlex.join(["--convexity-field", config["metrics"]["convexity_field"]])
-            if config["metrics"]["convexity_field"]
-            else ""
-        ),
-        rings=shlex.join(
-            [
-                "--ring-width",
-                str(config["evaluation"]["ring_width"]),
-                "--rings",
-                str(config["evaluation"]["rings"]),
-            ]
-        ),
+        options=evaluation_options(),
     log:
         "logs/evaluate.log",
     threads: 1
@@ -76,7 +64,7 @@ rule evaluate:
         runtime=30,
     shell:
         "oysterflow evaluate {input.shells} --reference {input.reference}"
-        " --outlines {input.outlines} {params.outline_options} {params.convexity} {params.rings}"
+        " --outlines {input.outlines} {params.outline_options} {params.options}"
         " --out-dir {params.out_dir} > {log} 2>&1"
 
 

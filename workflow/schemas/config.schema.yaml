@@ -220,7 +220,6 @@ properties:
         type: number
         exclusiveMinimum: 0
         description: rel_residual above which a shell is flagged curved/encrusted (paper 3, 20%)
-        default: 0.2
       complete_field:
         type: [string, "null"]
         description: outline field marking complete shells vs fragments; null = all complete
@@ -234,13 +233,11 @@ properties:
         type: number
         minimum: 0
         description: std of the outlines' digitising error for the length intervals, m
-        default: 0.0005
       uncertainty_draws:
         type: integer
         minimum: 0
         not: {const: 1}
         description: redrawn outlines per shell for the length intervals (0 = none, else >= 2)
-        default: 4
   evaluation:
     type: object
     additionalProperties: false
@@ -251,12 +248,10 @@ properties:
         type: number
         exclusiveMinimum: 0
         description: width of the buffer rings around each reference line, m
-        default: 0.005
       rings:
         type: integer
         minimum: 1
         description: number of buffer rings
-        default: 6
   carbonate:
     type: object
     additionalProperties: false
@@ -305,12 +300,10 @@ properties:
         type: number
         exclusiveMinimum: 0
         description: width of the size classes, m
-        default: 0.05
       age_class:
         type: number
         exclusiveMinimum: 0
         description: width of the age classes, years
-        default: 1.0
       reef_area_m2:
         type: [number, "null"]
         exclusiveMinimum: 0
@@ -320,5 +313,4 @@ properties:
         type: string
         enum: [length_3d, length_2d]
         description: which length the mass relation takes
-        default: length_3d
 required: [outlines, points]
