@@ -6,9 +6,9 @@ Figures are built without pyplot, so nothing depends on a display or a
 global backend. Lengths are shown in cm (the paleontologist's unit for
 shells of 8-58 cm), areas in cm², map coordinates in m.
 
-The figures follow Djuricic et al. (2016): 2D vs 3D length with the 10% and
-20% lines (Fig. 5 left), residual vs projected area (Fig. 5 right), the
-histogram of absolute residuals by overlap level (Fig. 7), the buffer-wise
+The figures follow Djuricic et al. (2016): 2D vs 3D length with the 10% line
+and the flag threshold's (the paper's 20%; Fig. 5 left), residual vs projected
+area (Fig. 5 right), the histogram of absolute residuals by overlap level (Fig. 7), the buffer-wise
 centring accuracy (Fig. 9), and a gallery for the third evaluation criterion,
 visual appearance (section 3.1).
 """
@@ -121,11 +121,13 @@ def _empty(fig, ax, message):
 
 
 @_styled
-def length_2d_3d(shells) -> Figure:
-    """3D vs 2D central-line length with the 1:1, +10% and +20% lines (paper Fig. 5).
+def length_2d_3d(shells, threshold: float = metrics.CURVED_THRESHOLD) -> Figure:
+    """3D vs 2D central-line length with the 1:1, +10% and flag threshold lines
+    (paper Fig. 5, whose threshold is +20%).
 
     ``shells`` is a dict of columns (``length_2d``, ``length_3d``, ``status``
-    and the flags) as in ``shells.parquet``.
+    and the flags) as in ``shells.parquet``; ``threshold`` is the merge's
+    ``curved_threshold``.
     """
     fig = _figure(7.0, 6.5)
     ax = fig.add_subplot()
@@ -137,9 +139,9 @@ def length_2d_3d(shells) -> Figure:
     top = max(l2[keep].max(), l3[keep].max()) * 1.05
     x = np.array([0, top])
     for factor, style, label in ((1.0, "-", "3D = 2D"), (1.1, "--", "+10%"),
-                                 (1.2, ":", "+20% (flag threshold)")):
+                                 (1 + threshold, ":", f"+{threshold:.0%} (flag threshold)")):
         ax.plot(x, factor * x, style, color="black", lw=1.2, label=label)
-    _scatter_classes(ax, l2, l3, keep, shell_classes(shells))
+    _scatter_classes(ax, l2, l3, keep, shell_classes(shells), threshold)
     ax.set_xlim(0, top)
     ax.set_ylim(0, top)
     ax.set_aspect("equal")
@@ -151,18 +153,18 @@ def length_2d_3d(shells) -> Figure:
     return fig
 
 
-def _scatter_classes(ax, x, y, keep, classes):
+def _scatter_classes(ax, x, y, keep, classes, threshold):
     """One scatter layer per shell class, flagged shells drawn larger on top."""
     for name in ("ok", "residual", "curved", "encrusted"):
         m = keep & (classes == name)
         if m.any():
             ax.scatter(x[m], y[m], s=14 if name == "ok" else 30, color=COLORS[name],
-                       alpha=0.6 if name == "ok" else 0.9, label=_label(name, m.sum()),
+                       alpha=0.6 if name == "ok" else 0.9, label=_label(name, m.sum(), threshold),
                        edgecolor="none")
 
 
-def _label(name, n):
-    text = {"ok": "no flag", "residual": "rel. residual > 20%, overlap unknown",
+def _label(name, n, threshold):
+    text = {"ok": "no flag", "residual": f"rel. residual > {threshold:.0%}, overlap unknown",
             "curved": "flag_curved (overlap 0)", "encrusted": "flag_encrusted (overlap > 0)",
             "failed": "failed", "fit": "fallback end (fit)"}[name]
     return f"{text} ({n})"
@@ -216,8 +218,9 @@ def _level_color(level):
 
 
 @_styled
-def residual_vs_area(shells) -> Figure:
-    """3D - 2D residual vs projected outline area (paper Fig. 5 right)."""
+def residual_vs_area(shells, threshold: float = metrics.CURVED_THRESHOLD) -> Figure:
+    """3D - 2D residual vs projected outline area (paper Fig. 5 right); ``threshold``
+    names the flags in the legend."""
     fig = _figure()
     ax = fig.add_subplot()
     area = np.asarray(shells["area"], dtype=float) * CM**2
@@ -225,7 +228,7 @@ def residual_vs_area(shells) -> Figure:
     keep = _finite(area, residual)
     if not keep.any():
         return _empty(fig, ax, "no residuals (no 3D lengths)")
-    _scatter_classes(ax, area, residual, keep, shell_classes(shells))
+    _scatter_classes(ax, area, residual, keep, shell_classes(shells), threshold)
     ax.axhline(0, color="black", lw=1)
     ax.set_xlabel("Projected outline area (cm²)")
     ax.set_ylabel("Residual, 3D - 2D length (cm)")
@@ -324,7 +327,8 @@ def buffer_accuracy(buffers) -> Figure:
 
 
 @_styled
-def reef_map(outlines=None, lines=None, classes=None, tiles=None, tile_ids=None) -> Figure:
+def reef_map(outlines=None, lines=None, classes=None, tiles=None, tile_ids=None,
+             threshold: float = metrics.CURVED_THRESHOLD) -> Figure:
     """Map of the outlines, central lines and tiles.
 
     Parameters
@@ -338,6 +342,8 @@ def reef_map(outlines=None, lines=None, classes=None, tiles=None, tile_ids=None)
         Tile squares (the tile index).
     tile_ids : array of str, optional
         Labels of the tiles.
+    threshold : float
+        The flags' rel_residual threshold, for the legend.
     """
     geoms = [g for g in (outlines, lines, tiles) if g is not None]
     present = np.concatenate([np.asarray(g, dtype=object) for g in geoms]) if geoms else []
@@ -381,7 +387,7 @@ def reef_map(outlines=None, lines=None, classes=None, tiles=None, tile_ids=None)
                 segs = _pieces(lines[m], origin, pixel)
                 ax.add_collection(LineCollection(segs, colors=COLORS[name],
                                                  lw=0.9 if name == "ok" else 1.8,
-                                                 label=_label(name, m.sum())))
+                                                 label=_label(name, m.sum(), threshold)))
     ax.set_xlim(xmin - origin[0] - 0.2, xmax - origin[0] + 0.2)
     ax.set_ylim(ymin - origin[1] - 0.2, ymax - origin[1] + 0.2)
     ax.set_aspect("equal")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from oysterflow import geoparquet, plots
+from oysterflow import geoparquet, plots, reef
 from oysterflow.errors import OysterflowError
 
 FIGURES = ("size_frequency", "length_2d_3d", "residual_histogram", "residual_vs_area",
@@ -31,6 +31,10 @@ def add_arguments(parser):
                         help="tile index GeoParquet (oysterflow tiles), drawn on the map")
     parser.add_argument("--evaluation", default=None,
                         help="folder written by oysterflow evaluate (buffers.parquet)")
+    parser.add_argument("--curved-threshold", type=float,
+                        default=reef.Settings.curved_threshold,
+                        help="the merge's rel_residual flag threshold, named in the legends "
+                        "(default: %(default)s)")
     parser.add_argument("--bin-width", type=float, default=0.02,
                         help="size-frequency class width, m (default: %(default)s)")
     parser.add_argument("--figure", action="append", choices=FIGURES + EVALUATION_FIGURES,
@@ -76,16 +80,18 @@ def run(args):
         "size_frequency": lambda: plots.size_frequency(plots.complete_only(shells, "length_2d"),
                                                        plots.complete_only(shells, "length_3d"),
                                                        args.bin_width),
-        "length_2d_3d": lambda: plots.length_2d_3d(shells),
+        "length_2d_3d": lambda: plots.length_2d_3d(shells, args.curved_threshold),
         "residual_histogram": lambda: plots.residual_histogram(shells["residual"],
                                                                shells.get("overlap")),
-        "residual_vs_area": lambda: plots.residual_vs_area(shells),
-        "azimuth_rose": lambda: plots.azimuth_rose(shells["azimuth"]),
+        "residual_vs_area": lambda: plots.residual_vs_area(shells, args.curved_threshold),
+        "azimuth_rose": lambda: plots.azimuth_rose(plots.complete_only(shells, "azimuth")),
         "reef_map": lambda: plots.reef_map(outlines, shells["geometry"],
-                                           plots.shell_classes(shells), tiles, tile_ids),
+                                           plots.shell_classes(shells), tiles, tile_ids,
+                                           args.curved_threshold),
         "qa_gallery": lambda: plots.qa_gallery(shells, outlines),
         "feret_length": lambda: plots.feret_length(shells),
-        "yaw_rose": lambda: plots.yaw_rose(shells["azimuth"], shells["yaw_to_bed"]),
+        "yaw_rose": lambda: plots.yaw_rose(plots.complete_only(shells, "azimuth"),
+                                           plots.complete_only(shells, "yaw_to_bed")),
     }
     if args.evaluation:
         path = Path(args.evaluation) / "buffers.parquet"
