@@ -181,3 +181,17 @@ def test_the_gallery_ranks_unflagged_shells_by_qa_score():
     assert reasons[1] == "length ±5.0%"
     del s["qa_score"]
     assert plots.suspicious(s, 4)[0].tolist() == [3, 1, 2, 0]
+
+
+def test_the_threshold_line_and_legends_follow_the_settings():
+    shells, _ = shells_table()
+    ax = plots.length_2d_3d(shells, threshold=0.15).axes[0]
+    line = next(ln for ln in ax.get_lines() if "flag threshold" in ln.get_label())
+    assert line.get_label() == "+15% (flag threshold)"
+    x, y = line.get_data()
+    np.testing.assert_allclose(y[1] / x[1], 1.15)
+    shells["overlap"][:] = np.nan  # overlap unknown: the flagged shells are "residual"
+    shells.update(metrics.flags(shells["rel_residual"], shells["overlap"], 0.15))
+    labels = plots.residual_vs_area(shells, threshold=0.15).axes[0].get_legend_handles_labels()[1]
+    assert any(label.startswith("rel. residual > 15%") for label in labels)
+    assert not any("20%" in label for label in labels)

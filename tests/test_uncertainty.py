@@ -75,3 +75,24 @@ def test_intervals_cover_the_truth_on_a_reef_not_used_for_the_fit(tmp_path):
         # 90-98 % is the target; with ~70 shells a 2-sigma band around it
         assert 0.86 <= inside[clean].mean() <= 1.0, (dim, inside[clean].mean())
         assert np.median(half[clean]) <= 0.02, dim
+
+
+def test_the_redrawing_of_a_reef_is_each_outline_redrawn_alone():
+    reef = synth.reef(25, seed=4, fragment_share=0.3)
+    outlines = np.asarray(reef["outline"], dtype=object)
+    outlines[[2, 11]] = None
+    together = uncertainty.perturb(outlines, 0.0005, seed=[6, 1])
+    for outline, moved in zip(outlines, together, strict=True):
+        alone = None if outline is None else uncertainty.perturb([outline], 0.0005, [6, 1])[0]
+        assert (moved is None) == (outline is None)
+        assert moved is None or moved.equals_exact(alone, 0)
+
+
+def test_a_redrawing_across_a_narrow_neck_keeps_the_outline():
+    # two lobes joined by a 0.2 mm neck: a 2 mm wobble crosses it
+    lobes = shapely.union(shapely.box(0, 0, 0.1, 0.1), shapely.box(0.1, 0.0499, 0.2, 0.0501))
+    outline = shapely.union(lobes, shapely.box(0.2, 0, 0.3, 0.1)).segmentize(0.002)
+    moved = uncertainty.perturb([outline], 0.002, seed=1)[0]
+    assert moved.is_valid
+    assert {tuple(c) for c in moved.exterior.coords} == {tuple(c) for c in
+                                                         outline.exterior.coords}

@@ -59,7 +59,8 @@ def perturb(polygons, digitising_error: float = DIGITISING_ERROR, seed: int = 0)
     Each outline's draw is seeded by ``seed`` and the outline's own
     coordinates, so it does not depend on the other outlines or their order.
     Redrawings that come out invalid (a wobble across a narrow neck) keep the
-    outline as it was but for the new start.
+    outline as it was but for the new start. Only the random draws go outline
+    by outline; the rings are moved and rebuilt for all outlines at once.
 
     Examples
     --------
@@ -68,26 +69,67 @@ def perturb(polygons, digitising_error: float = DIGITISING_ERROR, seed: int = 0)
     >>> moved.is_valid, abs(moved.area - box.area) < 0.0003
     (True, True)
     """
-    polygons = np.asarray(polygons, dtype=object)
-    out = np.full(len(polygons), None, dtype=object)
-    for i, polygon in enumerate(polygons):
-        if polygon is None:
-            continue
-        rng = np.random.default_rng([*np.atleast_1d(seed), zlib.crc32(polygon.wkb)])
-        ring = np.asarray(polygon.exterior.coords)[:-1]
-        n = len(ring)
-        start = int(rng.integers(n))
-        ring = np.roll(ring, -start, axis=0)
-        tangent = np.roll(ring, -1, axis=0) - np.roll(ring, 1, axis=0)
+    return _Outlines(polygons).redraw(digitising_error, seed)
+
+
+class _Outlines:
+    """The outlines' rings, flat, with what every redrawing of them shares: each
+    vertex's unit normal and each outline's seed key."""
+
+    def __init__(self, polygons):
+        polygons = np.asarray(polygons, dtype=object)
+        self.size = len(polygons)
+        self.present = np.flatnonzero(np.not_equal(polygons, None))
+        exterior = shapely.get_exterior_ring(polygons[self.present])
+        coords, ring_of = shapely.get_coordinates(exterior, return_index=True)
+        closed = np.bincount(ring_of, minlength=len(self.present))
+        self.n = closed - 1  # the closing vertex repeats the first
+        self.first = np.r_[0, np.cumsum(closed)[:-1]]
+        self.spacing = shapely.length(exterior) / np.maximum(self.n, 1)
+        self.keys = [zlib.crc32(w) for w in shapely.to_wkb(polygons[self.present])]
+        self.coords = coords
+        self.ring = np.repeat(np.arange(len(self.n)), self.n)
+        self.local = np.arange(len(self.ring)) - np.repeat(np.cumsum(self.n) - self.n, self.n)
+        # vertex i's normal: its neighbours' chord turned left, as a unit vector
+        size, base = self.n[self.ring], self.first[self.ring]
+        tangent = (coords[base + (self.local + 1) % size]
+                   - coords[base + (self.local - 1) % size])
         normal = np.c_[-tangent[:, 1], tangent[:, 0]]
         normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-        spacing = polygon.exterior.length / n
-        noise = gaussian_filter1d(rng.normal(size=n), sigma=max(WOBBLE / spacing, 0.5),
-                                  mode="wrap")
-        noise *= digitising_error / max(noise.std(), 1e-12)
-        moved = shapely.Polygon(ring + noise[:, None] * normal)
-        out[i] = moved if moved.is_valid else shapely.Polygon(ring)
-    return out
+        self.normal = np.zeros_like(coords)
+        self.normal[base + self.local] = normal
+
+    def redraw(self, digitising_error, seed):
+        out = np.full(self.size, None, dtype=object)
+        if len(self.present) == 0:
+            return out
+        start, noise = _draws(self.keys, self.n, self.spacing, digitising_error, seed)
+        # vertex j of the redrawn ring i is vertex (j + start_i) mod n_i of the outline
+        ring = self.ring
+        at = self.first[ring] + (self.local + start[ring]) % self.n[ring]
+        xy = self.coords[at]
+        moved = shapely.polygons(shapely.linearrings(xy + noise[:, None] * self.normal[at],
+                                                     indices=ring))
+        valid = shapely.is_valid(moved)
+        if not valid.all():
+            kept = shapely.polygons(shapely.linearrings(xy, indices=ring))
+            moved = np.where(valid, moved, kept)
+        out[self.present] = moved
+        return out
+
+
+def _draws(keys, n, spacing, digitising_error, seed):
+    """Each outline's start vertex and its wobble (m, one value per vertex of the
+    ring from that start), from a generator seeded by ``seed`` and the outline."""
+    start = np.empty(len(n), dtype=np.int64)
+    noise = []
+    for i, (key, size) in enumerate(zip(keys, n, strict=True)):
+        rng = np.random.default_rng([*np.atleast_1d(seed), key])
+        start[i] = rng.integers(size)
+        wobble = gaussian_filter1d(rng.normal(size=size),
+                                   sigma=max(WOBBLE / spacing[i], 0.5), mode="wrap")
+        noise.append(wobble * (digitising_error / max(wobble.std(), 1e-12)))
+    return start, np.concatenate(noise)
 
 
 def length_spread(polygons, params=None, draws: int = DRAWS,
@@ -117,7 +159,9 @@ def length_spread(polygons, params=None, draws: int = DRAWS,
     n = len(polygons)
     if n == 0 or draws < 2:
         return {"spread": np.full(n, np.nan), "rule_change": np.zeros(n)}
-    redrawn = np.concatenate([perturb(polygons, digitising_error, [seed, k])
+    # one call for all draws: the lines are then those of the same batches
+    outlines = _Outlines(polygons)
+    redrawn = np.concatenate([outlines.redraw(digitising_error, [seed, k])
                               for k in range(draws)])
     lines = centerlines(redrawn, params)
     length = lines["length_2d"].reshape(draws, n)
