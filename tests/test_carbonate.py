@@ -152,3 +152,38 @@ def test_a_reef_of_fragments_only_gives_an_empty_total_and_the_fragments_row():
     assert t["table"].tolist() == ["total", "fragments"]
     assert t["n_shells"].tolist() == [0, 2] and t["n_not_measured"][0] == 0
     assert t["mass_kg"][0] == 0 and t["area_m2"][1] == pytest.approx(0.03)
+
+
+def test_the_workflow_config_with_null_keys_is_a_coefficient_file(shells, tmp_path):
+    # config.yaml's carbonate: section leaves the coefficients null (the EXAMPLE values)
+    path, length = shells
+    config = tmp_path / "config.yaml"
+    config.write_text("carbonate:\n  mass_a: null\n  k: null\n  size_class: 0.1\n"
+                      "  reef_area_m2: null\n  length_column: length_2d\n")
+    out = tmp_path / "carbonate.csv"
+    assert main(["carbonate", str(path), "-o", str(out), "--coefficients", str(config)]) == 0
+    t = pyarrow.csv.read_csv(out).to_pydict()
+    assert all(label.startswith("EXAMPLE") for label in t["coefficients"])
+    assert set(t["length_column"]) == {"length_2d"}
+    sizes = [c for c, table in zip(t["class"], t["table"], strict=True) if table == "size_class"]
+    assert sizes == ["0.1-0.2 m", "0.2-0.3 m", "0.3-0.4 m", "0.4-0.5 m"]
+    total = t["table"].index("total")
+    # the convex hull of the central lines: shells side by side, 1 m apart
+    lines_hull = carbonate.reef_area(geoparquet.read(path)[1])
+    assert t["area_m2"][total] == pytest.approx(lines_hull)
+    assert lines_hull > 10
+
+
+def test_the_library_gives_the_tables_without_the_command(shells):
+    path, length = shells
+    table, lines, _ = geoparquet.read(path)
+    coefficients, tables = carbonate.settings_from_mapping({"mass_a": 20000, "age_class": 2})
+    assert tables == carbonate.Tables(age_class=2)
+    columns = carbonate.shell_columns(table, tables.length_column)
+    assert np.isnan(columns["length"][-2:]).all() and columns["complete"] is None
+    result = carbonate.shells_tables(columns, coefficients, tables, reef_area_m2=10.0)
+    total = result["table"] == "total"
+    expected = carbonate.per_shell(length[:38] * 1.02, coefficients)["mass_g"].sum() / 1000
+    assert result["mass_kg"][total][0] == pytest.approx(expected)
+    with pytest.raises(OysterflowError, match="size_class"):
+        carbonate.Tables(size_class=0)

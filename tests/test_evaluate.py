@@ -175,3 +175,31 @@ def test_cli_bad_reference_is_a_clear_error(evaluation_inputs, capsys, case):
                 "no_id": "label", "convexity": "valve", "crs": "reproject"}[case]
     assert expected in err
     assert not (tmp / "out").exists()
+
+
+def test_more_rings_of_the_settings_reach_a_farther_line():
+    # a line 4.2 cm off its reference: beyond 6 rings of 0.5 cm, inside the 9th
+    reference = shapely.LineString([(0, 0), (0.3, 0)])
+    offset = shapely.LineString([(0, 0.042), (0.3, 0.042)])
+    six = evaluate.Settings()
+    assert (six.ring_width, six.rings) == (0.005, 6)
+    nine = evaluate.Settings(rings=9)
+    per_shell = evaluate.compare([1], [offset], [reference], rings=nine.rings)
+    assert [per_shell[f"ring_{k}"][0] for k in range(1, 10)] == pytest.approx(
+        [0] * 8 + [1.0])
+    assert evaluate.compare([1], [offset], [reference], rings=six.rings)["beyond"][0] == 1.0
+    with pytest.raises(evaluate.OysterflowError, match="rings"):
+        evaluate.Settings(rings=0)
+
+
+def test_the_convexity_comes_from_the_first_source_that_has_it():
+    ids = np.array([1, 2, 3])
+    reference = {"ids": np.array([3, 1]), "attributes": {"valve": np.array(["down", "up"])}}
+    lines = {"shell_id": ids}
+    got = evaluate.convexity_of(ids, "valve", lines, reference)
+    assert got.tolist() == ["up", "", "down"]
+    own = {"shell_id": ids, "valve": np.array(["down", "down", "up"], dtype=object)}
+    assert evaluate.convexity_of(ids, "valve", own, reference).tolist() == ["down", "down", "up"]
+    assert evaluate.convexity_of(ids, "side", lines, reference).tolist() == ["", "", ""]
+    with pytest.raises(evaluate.OysterflowError, match="'side'"):
+        evaluate.convexity_of(ids, "side", lines, reference, required=True)
