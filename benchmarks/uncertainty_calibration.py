@@ -30,8 +30,7 @@ from oysterflow.synth_cloud import ReefScene, write_cloud
 
 def lift_each(xyz, outlines, lines) -> dict:
     """The lift shell by shell on the points under each outline's bounds; a shell
-    whose lift raises gets a NaN length (lift._nearest_inliers fails when every
-    point within reach of a node is an outlier; reported, not ours to fix)."""
+    whose lift raises gets a NaN length and is left out."""
     length = np.full(len(outlines), np.nan)
     order = np.argsort(xyz[:, 0])
     x = xyz[order, 0]

@@ -332,7 +332,7 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
     lines : sequence of shapely.LineString or None
         2D central lines, one per outline (None where it failed).
     cleaning : Cleaning, optional
-        Default: outlier removal.
+        Default: ``Cleaning()``, the local surface fit.
     lifting : Lifting, optional
     report : callable, optional
         Gets a progress line now and then.

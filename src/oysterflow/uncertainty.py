@@ -47,8 +47,8 @@ Z95 = 1.959964
 # Fitted on a generated reef (seed 42, see the module docstring).
 K_SPREAD = 1.0
 REL_2D = 0.002
-REL_3D = 0.0075
-RESIDUAL_3D = 0.16
+REL_3D = 0.0005
+RESIDUAL_3D = 0.06
 WOBBLE = 0.004  # m, correlation length of a hand's wobble along the outline
 
 
