@@ -178,3 +178,31 @@ def test_a_tile_reads_only_its_points_near_outlines_the_same_from_store_and_clou
             inside = whole[shapely.contains_xy(disc, whole[:, 0], whole[:, 1])]
             assert len(inside) and len(np.intersect1d(
                 inside.view([("", float)] * 3), got.view([("", float)] * 3))) == len(inside)
+
+
+def test_a_tile_keeps_the_bed_ring_of_its_outlines_when_given_its_width(cloud):
+    import shapely
+    from test_tiling import outlines_of
+
+    from oysterflow.orientation import bed_ring
+
+    files, parts = cloud
+    # a crescent: its concavity is bed too, far from the outline's boundary
+    disc = shapely.Point(500001.3, 5300001.1).buffer(0.4)
+    crescent = disc.difference(shapely.Point(500001.5, 5300001.1).buffer(0.35))
+    outlines = outlines_of([crescent])
+    tiles = tiling.tile_index(outlines, tile_size=3.0)
+    halo = tiling.halo_bounds(tiles, 0)
+    whole = las_points(files, halo, "EPSG:25833")
+    ring = shapely.difference(bed_ring([crescent], 0.05)[0], crescent)
+    in_ring = np.ascontiguousarray(whole[shapely.contains_xy(ring, whole[:, 0], whole[:, 1])])
+    assert len(in_ring) > 100
+
+    def kept(margin):
+        router = tiling.router_of(tiles, 0, outlines, margin)
+        got = np.ascontiguousarray(store.read_bounds(parts, halo, "EPSG:25833", router=router))
+        both = np.intersect1d(in_ring.view([("", float)] * 3), got.view([("", float)] * 3))
+        return len(both) / len(in_ring)
+
+    assert kept(0.05) == 1.0
+    assert kept(0.0) < 0.5  # the cells near the outline alone miss most of the ring

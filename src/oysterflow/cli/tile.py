@@ -54,7 +54,6 @@ def add_cleaning_arguments(parser):
                         "(default: %(default)s)")
     parser.add_argument("--poisson-max-shift", type=float, default=d.max_shift,
                         help="largest move onto the Poisson surface, m (default: %(default)s)")
-    # cleaning engineer: the Poisson cell and the local surface fit
     parser.add_argument("--poisson-cell", type=float, default=d.cell,
                         help="target Poisson cell size, m (default: %(default)s)")
     parser.add_argument("--fit-radius", type=float, default=d.fit_radius,
@@ -74,7 +73,7 @@ def add_lift_arguments(parser):
                         help="height jump that drops a node, m (default: %(default)s)")
     parser.add_argument("--min-points", type=int, default=d.min_points,
                         help="fewer clipped points give failed:no_points (default: %(default)s)")
-    parser.add_argument("--rim", type=float, default=d.rim,  # cleaning engineer
+    parser.add_argument("--rim", type=float, default=d.rim,
                         help="nodes this close to the outline are extrapolated, m "
                         "(default: %(default)s)")
 
@@ -82,7 +81,7 @@ def add_lift_arguments(parser):
 def cleaning_from(args) -> Cleaning:
     return Cleaning(args.cleaning, args.outlier_k, args.outlier_std, args.poisson_depth,
                     args.poisson_trim, args.poisson_max_shift,
-                    args.poisson_cell, args.fit_radius, args.fit_degree)  # cleaning engineer
+                    args.poisson_cell, args.fit_radius, args.fit_degree)
 
 
 def lifting_from(args) -> Lifting:
@@ -115,12 +114,13 @@ def tile_outlines(args):
     return tiles, row, crs, outlines, rows
 
 
-def tile_points(args, tiles, row, crs, outlines=None):
-    """The tile's halo points; with the tile's ``outlines``, only those near them."""
+def tile_points(args, tiles, row, crs, outlines=None, margin: float = 0.0):
+    """The tile's halo points; with the tile's ``outlines``, only those within
+    ``margin`` (m) of them."""
     from oysterflow import tiling
 
     t0 = time.perf_counter()
-    router = None if outlines is None else tiling.router_of(tiles, row, outlines)
+    router = None if outlines is None else tiling.router_of(tiles, row, outlines, margin)
     xyz = tiling.load_tile_points(args.points, tiling.halo_bounds(tiles, row), crs,
                                   args.crs_mode, router=router)
     near = "" if router is None else " near its outlines"
@@ -178,7 +178,8 @@ def run(args):
 
     cleaning, lifting, params = cleaning_from(args), lifting_from(args), centerline_params(args)
     tiles, row, crs, outlines, rows = tile_outlines(args)
-    xyz = tile_points(args, tiles, row, crs, outlines)  # bad clouds are refused before any work
+    # bad clouds are refused before any work; the bed ring's points are kept too
+    xyz = tile_points(args, tiles, row, crs, outlines, args.bed_ring_width)
     t0 = time.perf_counter()
     lines2d = centerlines(outlines.polygons[rows], params)
     progress(f"tile {args.tile}: {len(rows)} central lines in {time.perf_counter() - t0:.1f} s")

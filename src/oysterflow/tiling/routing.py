@@ -21,11 +21,14 @@ class TileRouter:
     table lookup per overlapping halo, however many tiles there are.
 
     Given the outlines, a tile keeps only the cells of its halo that touch
-    one of its outlines: every point inside an outline still reaches the
-    outline's tile, and the points no shell can use are never written.
+    one of its outlines, or lie within ``margin`` (m) of its convex hull:
+    every point inside an outline, or in the bed ring around it
+    (:func:`oysterflow.orientation.bed_ring`), still reaches the outline's
+    tile, and the points no shell can use are never written.
     """
 
-    def __init__(self, tiles: dict, outlines=None):
+    def __init__(self, tiles: dict, outlines=None, margin: float = 0.0):
+        self.margin = margin
         size = float(tiles["tile_size"][0])
         self.ox, self.oy = float(tiles["origin_x"][0]), float(tiles["origin_y"][0])
         self.cell = size / SNAP
@@ -66,15 +69,16 @@ class TileRouter:
         # A cell touching the outline has its centre within half a diagonal of it; the
         # buffer's chords (quad_segs=2) cut arcs by up to 1 - cos(22.5°): allow for both.
         reach = self.cell * np.sqrt(0.5) / np.cos(np.pi / 8) * 1.001
+        grow = int(np.ceil(self.margin / self.cell))
         for shell_id in np.asarray(ids, dtype=object).astype(str):
             polygon = outlines.polygons[where[shell_id]]
             if polygon is None:
                 continue
             bx0, by0, bx1, by1 = polygon.bounds
-            cx0 = max(int(np.floor((bx0 - self.ox) / self.cell)) - 1, x0)
-            cy0 = max(int(np.floor((by0 - self.oy) / self.cell)) - 1, y0)
-            cx1 = min(int(np.floor((bx1 - self.ox) / self.cell)) + 2, x1)
-            cy1 = min(int(np.floor((by1 - self.oy) / self.cell)) + 2, y1)
+            cx0 = max(int(np.floor((bx0 - self.ox) / self.cell)) - 1 - grow, x0)
+            cy0 = max(int(np.floor((by0 - self.oy) / self.cell)) - 1 - grow, y0)
+            cx1 = min(int(np.floor((bx1 - self.ox) / self.cell)) + 2 + grow, x1)
+            cy1 = min(int(np.floor((by1 - self.oy) / self.cell)) + 2 + grow, y1)
             gx, gy = np.meshgrid(np.arange(cx0, cx1), np.arange(cy0, cy1), indexing="ij")
             centres_x = self.ox + (gx + 0.5) * self.cell
             centres_y = self.oy + (gy + 0.5) * self.cell
@@ -87,9 +91,13 @@ class TileRouter:
                                   reach * 1.5, quad_segs=2)
             shapely.prepare(near)
             shapely.prepare(polygon)
-            used[cx0 - x0:cx1 - x0, cy0 - y0:cy1 - y0] |= (
-                shapely.contains_xy(near, centres_x, centres_y)
-                | shapely.contains_xy(polygon, centres_x, centres_y))
+            keep = (shapely.contains_xy(near, centres_x, centres_y)
+                    | shapely.contains_xy(polygon, centres_x, centres_y))
+            if self.margin > 0:  # the bed ring: the hull grown by the margin
+                ring = shapely.buffer(shapely.convex_hull(polygon), self.margin + reach * 1.5,
+                                      quad_segs=2)
+                keep |= shapely.contains_xy(ring, centres_x, centres_y)
+            used[cx0 - x0:cx1 - x0, cy0 - y0:cy1 - y0] |= keep
         return used
 
     def route(self, x, y, scales=(1.0, 1.0), offsets=(0.0, 0.0)):
@@ -137,9 +145,10 @@ class TileRouter:
 
 
 
-def router_of(tiles: dict, row: int, outlines) -> TileRouter:
+def router_of(tiles: dict, row: int, outlines, margin: float = 0.0) -> TileRouter:
     """The :class:`TileRouter` of tile ``row`` alone, keeping the routing cells
-    (tile size / :data:`SNAP`) of its halo that touch one of its outlines: every
-    point its shells can use. ``outlines`` must hold the tile's outlines."""
+    (tile size / :data:`SNAP`) of its halo that touch one of its outlines or lie
+    within ``margin`` (m, the bed ring's width) of its hull: every point its
+    shells can use. ``outlines`` must hold the tile's outlines."""
     return TileRouter({k: v[row:row + 1] for k, v in tiles.items() if k != "assignment"},
-                      outlines)
+                      outlines, margin)
