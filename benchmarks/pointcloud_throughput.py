@@ -152,7 +152,7 @@ def main():
     parser.add_argument("--density", type=float, default=150.0)
     parser.add_argument("--tile-size", type=float, default=tiling.DEFAULT_TILE_SIZE)
     parser.add_argument("--rss", action="store_true", help="also measure peak RSS per step")
-    parser.add_argument("--cleaning", default=Cleaning().mode,
+    parser.add_argument("--cleaning", default=Cleaning().method,
                         help="cleaning of the chain's tile jobs (default: %(default)s)")
     args = parser.parse_args()
     work = make_reef(Path(args.work_dir), args.n_shells, args.density)

@@ -26,7 +26,7 @@ def test_outlier_removal_drops_flying_points_and_keeps_the_surface():
 @pytest.mark.slow
 def test_poisson_cleaning_filters_noise_and_keeps_points_on_the_surface():
     xyz, truth = wavy_strip(noise=0.001)
-    out = clean(xyz, Cleaning("poisson", depth=7))
+    out = clean(xyz, Cleaning("poisson", poisson_depth=7))
     z_true = 0.03 * np.sin(10 * (out[:, 0] - 500000)) + 180
     before = np.sqrt(np.mean((xyz[:, 2] - truth) ** 2))
     after = np.sqrt(np.mean((out[:, 2] - z_true) ** 2))

@@ -146,7 +146,7 @@ def test_flags_through_the_point_cloud_and_lift():
                                                        2))
     lines = centerline.centerlines(reef["outline"])
     lifted = lift_shells(np.c_[xy, scene.z(xy)], reef["outline"], lines["geometry"],
-                         Cleaning(mode="none"))
+                         Cleaning(method="none"))
     m = metrics.shell_metrics(lines["length_2d"], lifted["length_3d"], lines["max_width"],
                               lifted["geometry"], reef["overlap"])
     free = reef["overlap"] == 0

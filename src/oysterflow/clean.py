@@ -2,9 +2,10 @@
 
 The paper (section 2.2) removed outliers and filtered the scan noise with
 Poisson surface reconstruction (Kazhdan et al. 2006), whose implicit
-averaging also merges the overlapping scans. Four modes; the lift
-(:func:`oysterflow.lift.lift_shells`) reads ``surface`` and ``poisson``
-as heights at its nodes, :func:`clean` gives cleaned points:
+averaging also merges the overlapping scans. Four methods
+(:class:`Cleaning`); the lift (:func:`oysterflow.lift.lift_shells`) reads
+``surface`` and ``poisson`` as heights at its nodes, :func:`clean` gives
+cleaned points:
 
 ``surface``
     a robust local surface fit at each node of the central line
@@ -13,78 +14,86 @@ as heights at its nodes, :func:`clean` gives cleaned points:
 ``none``
     the points as scanned;
 ``outlier``
-    statistical outlier removal: a point whose mean distance to its ``k``
-    nearest neighbours exceeds the set's mean of that distance by more than
-    ``std_ratio`` standard deviations is dropped (scipy ``cKDTree``; mean and
-    spread estimated on a regular sample of at most 500 points);
+    statistical outlier removal: a point whose mean distance to its
+    ``outlier_neighbors`` nearest neighbours exceeds the set's mean of that
+    distance by more than ``outlier_std`` standard deviations is dropped
+    (scipy ``cKDTree``; mean and spread estimated on a regular sample of at
+    most 500 points);
 ``poisson``
     outlier removal, then a Poisson surface (open3d) trimmed where its
     density of supporting points is low; the lift reads its height at the
     nodes (:func:`poisson_heights`, a few shells at a time, run in a separate process by
     :class:`Worker` so a crash of the native code costs one shell, not the
     tile job); :func:`clean` projects every kept point onto it and drops
-    those that would move more than ``max_shift``.
+    those that would move more than ``poisson_max_shift``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from oysterflow.errors import OysterflowError
 
-CLEANING_MODES = ("surface", "poisson", "outlier", "none")
+Method = Literal["surface", "poisson", "outlier", "none"]
+METHODS = get_args(Method)
 
 
 @dataclass(frozen=True)
 class Cleaning:
-    """Cleaning settings (all lengths in metres).
+    """Cleaning settings (all lengths in metres): the keys of the workflow
+    config's ``cleaning:`` section and the options of ``oysterflow tile`` and
+    ``oysterflow clip`` of the same names.
 
     Attributes
     ----------
-    mode : {"surface", "poisson", "outlier", "none"}
-    k : int
-        Neighbours for the outlier statistics.
-    std_ratio : float
+    method : {"surface", "poisson", "outlier", "none"}
+        Point cleaning: a robust local surface fit at the nodes, outlier
+        removal then Poisson surface reconstruction (paper, section 2.2),
+        outlier removal only, or none.
+    outlier_neighbors : int
+        Neighbours of the kNN statistical outlier removal.
+    outlier_std : float
         Outlier threshold in standard deviations of the mean kNN distance.
-    depth : int
+    poisson_depth : int
         Largest octree depth of the Poisson reconstruction (2**depth cells
         across the points' extent).
-    cell : float
+    poisson_trim : float
+        Share of the least-supported Poisson vertices trimmed away.
+    poisson_max_shift : float
+        Largest move of a point onto the Poisson surface, m.
+    poisson_cell : float
         Target size of the Poisson octree's finest cells, m: the depth is
         chosen from the strip's extent (:func:`poisson_depth`), so the
         surface averages the noise over a few millimetres whatever the
         shell's size.
-    density_quantile : float
-        Share of the least-supported Poisson vertices trimmed away.
-    max_shift : float
-        Largest move of a point onto the Poisson surface, m.
     fit_radius : float
-        Plan radius of the points of the local surface fit at a node (mode
+        Plan radius of the points of the local surface fit at a node (method
         ``surface``, :func:`oysterflow.surface.fit_heights`), m.
     fit_degree : {1, 2}
-        Plane or quadric.
+        Local surface fit: 1 = plane, 2 = quadric.
     """
 
-    mode: str = "surface"
-    k: int = 8
-    std_ratio: float = 2.0
-    depth: int = 8
-    density_quantile: float = 0.05
-    max_shift: float = 0.005
-    cell: float = 0.005
+    method: Method = "surface"
+    outlier_neighbors: int = 8
+    outlier_std: float = 2.0
+    poisson_depth: int = 8
+    poisson_trim: float = 0.05
+    poisson_max_shift: float = 0.005
+    poisson_cell: float = 0.005
     fit_radius: float = 0.007
-    fit_degree: int = 2
+    fit_degree: Literal[1, 2] = 2
 
     def __post_init__(self):
-        if self.mode not in CLEANING_MODES:
-            raise OysterflowError(f"cleaning must be one of {CLEANING_MODES}, "
-                                  f"not {self.mode!r}")
-        if self.fit_degree not in (1, 2) or not self.fit_radius > 0 or not self.cell > 0:
-            raise OysterflowError("fit_degree must be 1 or 2, fit_radius and the Poisson "
-                                  "cell positive")
+        if self.method not in METHODS:
+            raise OysterflowError(f"cleaning must be one of {METHODS}, "
+                                  f"not {self.method!r}")
+        if self.fit_degree not in (1, 2) or not self.fit_radius > 0 or not self.poisson_cell > 0:
+            raise OysterflowError("fit_degree must be 1 or 2, fit_radius and poisson_cell "
+                                  "positive")
 
 
 FULL_DEPTH = 2  # depth to which the Poisson octree is complete
@@ -269,9 +278,9 @@ def poisson_heights(strips, cleaning: Cleaning) -> list[np.ndarray]:
     as the longest strip (its height centred on its median): one Poisson
     reconstruction (:func:`poisson_surface`) serves many shells, since much
     of its cost is fixed per call and per depth. Its depth is the one whose
-    cells are nearest ``cleaning.cell`` across the square (capped at
-    ``cleaning.depth``); vertical rays read it at each node
-    (:func:`surface_heights`, within ``cleaning.max_shift`` of the start).
+    cells are nearest ``cleaning.poisson_cell`` across the square (capped at
+    ``cleaning.poisson_depth``); vertical rays read it at each node
+    (:func:`surface_heights`, within ``cleaning.poisson_max_shift`` of the start).
 
     Parameters
     ----------
@@ -290,18 +299,18 @@ def poisson_heights(strips, cleaning: Cleaning) -> list[np.ndarray]:
     laid = [_lay(nodes, xyz, start, cleaning) for nodes, xyz, start in strips]
     todo = sorted((i for i, piece in enumerate(laid) if piece is not None),
                   key=lambda i: -laid[i][2])
-    gap = GAP_CELLS * cleaning.cell
+    gap = GAP_CELLS * cleaning.poisson_cell
     while todo:
         side, offsets, todo = _pack([laid[i][2:4] for i in todo], todo, gap)
         points = np.concatenate([laid[i][0] + [*xy, 0.0] for i, xy in offsets.items()])
         # float32 rays and open3d's unit cube: coordinates near the origin
         centre = points.mean(axis=0)
-        mesh = poisson_surface(points - centre, poisson_depth(side, cleaning.cell, cleaning.depth),
-                               cleaning.density_quantile)
+        depth = poisson_depth(side, cleaning.poisson_cell, cleaning.poisson_depth)
+        mesh = poisson_surface(points - centre, depth, cleaning.poisson_trim)
         if len(mesh.triangles) == 0:
             continue
         for i, xy in offsets.items():
-            z = surface_heights(mesh, laid[i][1] + [*xy, 0.0] - centre, cleaning.max_shift)
+            z = surface_heights(mesh, laid[i][1] + [*xy, 0.0] - centre, cleaning.poisson_max_shift)
             heights[i] = z + centre[2] + laid[i][4]
     return heights
 
@@ -335,9 +344,9 @@ def _lay(nodes, xyz, start, cleaning):
     Returns ``(points, starts, length, width, z0)``, or None with too few
     inliers; heights are relative to ``z0``, the inliers' median.
     """
-    xyz = xyz[::thinning(xyz, cleaning.cell)]
-    xyz = xyz[remove_outliers(xyz, cleaning.k, cleaning.std_ratio)]
-    if len(xyz) < 4 * cleaning.k:
+    xyz = xyz[::thinning(xyz, cleaning.poisson_cell)]
+    xyz = xyz[remove_outliers(xyz, cleaning.outlier_neighbors, cleaning.outlier_std)]
+    if len(xyz) < 4 * cleaning.outlier_neighbors:
         return None
     chord = nodes[-1] - nodes[0]
     angle = np.arctan2(chord[1], chord[0]) if np.any(chord) else 0.0
@@ -421,7 +430,7 @@ class Worker:
 
 
 def clean(xyz: np.ndarray, cleaning: Cleaning = Cleaning()) -> np.ndarray:
-    """Clean a set of points by ``cleaning.mode``.
+    """Clean a set of points by ``cleaning.method``.
 
     Parameters
     ----------
@@ -439,20 +448,20 @@ def clean(xyz: np.ndarray, cleaning: Cleaning = Cleaning()) -> np.ndarray:
     >>> g = np.mgrid[0:10, 0:10].reshape(2, -1).T * 0.001
     >>> pts = np.c_[g, np.zeros(100)]
     >>> pts[5, 2] = 0.05
-    >>> len(clean(pts, Cleaning("outlier", k=4))), len(clean(pts, Cleaning("none")))
+    >>> len(clean(pts, Cleaning("outlier", outlier_neighbors=4))), len(clean(pts, Cleaning("none")))
     (99, 100)
     """
-    if cleaning.mode in ("none", "surface") or len(xyz) == 0:
+    if cleaning.method in ("none", "surface") or len(xyz) == 0:
         return xyz
-    xyz = xyz[remove_outliers(xyz, cleaning.k, cleaning.std_ratio)]
-    if cleaning.mode == "outlier" or len(xyz) < 4 * cleaning.k:
+    xyz = xyz[remove_outliers(xyz, cleaning.outlier_neighbors, cleaning.outlier_std)]
+    if cleaning.method == "outlier" or len(xyz) < 4 * cleaning.outlier_neighbors:
         return xyz
     # Poisson works in a unit cube: centre the points so float precision is kept.
     centre = xyz.mean(axis=0)
     extent = float(np.ptp(xyz, axis=0).max())
-    mesh = poisson_surface(xyz - centre, poisson_depth(extent, cleaning.cell, cleaning.depth),
-                           cleaning.density_quantile)
+    depth = poisson_depth(extent, cleaning.poisson_cell, cleaning.poisson_depth)
+    mesh = poisson_surface(xyz - centre, depth, cleaning.poisson_trim)
     if len(mesh.triangles) == 0:
         return xyz[:0]
     moved, shift = project_to_surface(mesh, xyz - centre)
-    return (moved + centre)[shift <= cleaning.max_shift]
+    return (moved + centre)[shift <= cleaning.poisson_max_shift]

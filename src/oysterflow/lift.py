@@ -3,7 +3,7 @@
 Step 7 of the paper gives every central-line node "the height value of the
 nearest clipped point". Here the 2D line is densified every ``step`` metres,
 each node takes the Z of the nearest (in plan) inlier of its shell, or, by
-the cleaning mode, the height of a local surface fit or of the Poisson
+the cleaning method, the height of a local surface fit or of the Poisson
 surface at the node (:mod:`oysterflow.clean`); nodes within ``rim`` of the
 outline (the line's ends, where the nearest points lie on the rim) are not
 measured, and nodes whose height jumps away from their neighbours (the
@@ -120,12 +120,12 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
         candidates near the nodes are tested (the same result as removing the
         outliers first, for a fraction of the cost).
     fit : oysterflow.clean.Cleaning, optional
-        With mode ``surface``: each node takes the height of a robust local
+        With method ``surface``: each node takes the height of a robust local
         surface fit (:func:`oysterflow.surface.fit_heights`) through the
         points within ``fit.fit_radius`` (less near the outline: at most
         ``RADIUS_TO_EDGE`` times the node's distance to it), the strip thinned
         to about ten points per ``fit_radius`` squared
-        (:func:`oysterflow.clean.thinning`). With mode
+        (:func:`oysterflow.clean.thinning`). With method
         ``poisson``: the height of the Poisson surface through the points
         (:func:`oysterflow.clean.poisson_heights`) above or below the
         nearest point. A node without such a height takes the nearest point
@@ -160,7 +160,7 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
     if nearest is None:
         return None, 0, 0, np.nan
     nodes, z, covered, plan = nearest
-    if fit is not None and fit.mode == "surface":
+    if fit is not None and fit.method == "surface":
         # The fit's disc shrinks near the outline, where the surface bends to the rim.
         edge = _edge_distance(nodes, outline)
         radius = np.clip(RADIUS_TO_EDGE * edge, fit.fit_radius / 8, fit.fit_radius)
@@ -171,7 +171,7 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
         fitted, _ = fit_heights(nodes, xyz, plan, radius, fit.fit_degree)
         z = np.where(np.isnan(fitted), z, fitted)
         covered |= ~np.isnan(fitted)
-    elif fit is not None and fit.mode == "poisson":
+    elif fit is not None and fit.method == "poisson":
         fitted = (worker or poisson_heights)([(nodes, xyz, z)], fit)[0]
         z = np.where(np.isnan(fitted), z, fitted)
     return line_3d(nodes, z, covered, outline, lifting)
@@ -357,7 +357,7 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
         "geometry": np.full(n, None, dtype=object),
     }
     index = CellIndex(xyz)
-    fit = cleaning if cleaning.mode == "surface" else None
+    fit = cleaning if cleaning.method == "surface" else None
     batch = []  # Poisson: shells waiting for one call of the worker
     with Worker(poisson_heights) as worker:
         for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
@@ -368,9 +368,9 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
                 out["status"][i] = "failed:no_points"
                 continue
             # Only the points near the nodes are tested for outliers (lift_line).
-            outliers = (None if cleaning.mode == "none"
-                        else OutlierTest(strip, cleaning.k, cleaning.std_ratio))
-            if cleaning.mode == "poisson":
+            outliers = (None if cleaning.method == "none"
+                        else OutlierTest(strip, cleaning.outlier_neighbors, cleaning.outlier_std))
+            if cleaning.method == "poisson":
                 batch.append((i, strip, outline, nearest_heights(line, strip, lifting, outliers)))
                 if len(batch) == POISSON_BATCH:
                     _lift_batch(batch, worker, cleaning, lifting, out)

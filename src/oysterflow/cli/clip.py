@@ -94,11 +94,11 @@ def run(args):
         **{axis: pa.ListArray.from_arrays(offsets, pa.array(xyz[:, k]))
            for k, axis in enumerate("xyz")},
     })
-    meta = {"tile": args.tile, "cleaning": cleaning.mode,
+    meta = {"tile": args.tile, "cleaning": cleaning.method,
             "corridor": lifting.corridor if args.centerlines else None,
             "cleaning_settings": dataclasses.asdict(cleaning)}  # lift's surface fit reads them
     table = table.replace_schema_metadata({META: json.dumps(meta).encode()})
     geoparquet.write_table(args.output, table)
     progress(f"clip {args.tile}: {int(n_points.sum()):,} points in {len(rows)} outlines, "
-             f"{len(xyz):,} kept ({cleaning.mode}) in {time.perf_counter() - t0:.1f} s "
+             f"{len(xyz):,} kept ({cleaning.method}) in {time.perf_counter() - t0:.1f} s "
              f"-> {args.output}")

@@ -61,7 +61,7 @@ def run(args):
     _, _, crs, outlines, rows = tile_outlines(args)
     ids = outlines.ids[rows]
     meta, n_points, points = read_clipped(args.clipped, ids)
-    cleaning = Cleaning(**meta.get("cleaning_settings", {"mode": meta["cleaning"]}))
+    cleaning = Cleaning(**meta.get("cleaning_settings", {"method": meta["cleaning"]}))
     lines2d = read_lines(args.centerlines, ids)
     t0 = time.perf_counter()
     n = len(rows)
@@ -78,9 +78,9 @@ def run(args):
         if meta["corridor"] is None:  # clip kept whole outlines: take the lift's strip
             pts = corridor_points(CellIndex(pts), polygon, line, lifting.corridor)
         # surface: clip kept the strip as it is; the lift tests and fits it as `tile` does
-        outliers = (OutlierTest(pts, cleaning.k, cleaning.std_ratio)
-                    if cleaning.mode == "surface" else None)
-        fit = cleaning if cleaning.mode == "surface" else None
+        outliers = (OutlierTest(pts, cleaning.outlier_neighbors, cleaning.outlier_std)
+                    if cleaning.method == "surface" else None)
+        fit = cleaning if cleaning.method == "surface" else None
         geometry, lifted["n_nodes"][i], lifted["n_jumps"][i], lifted["length_3d"][i] = (
             lift_line(line, pts, lifting, outliers, fit, polygon))
         lifted["geometry"][i] = geometry

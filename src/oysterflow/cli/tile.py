@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from oysterflow.clean import CLEANING_MODES, Cleaning
+from oysterflow.clean import METHODS, Cleaning
 from oysterflow.errors import OysterflowError
 from oysterflow.lift import Lifting
 from oysterflow.pointcloud import CRS_MODES, progress
@@ -41,20 +41,20 @@ def add_tile_arguments(parser, points: bool = True):
 
 def add_cleaning_arguments(parser):
     d = Cleaning()
-    parser.add_argument("--cleaning", choices=CLEANING_MODES, default=d.mode,
+    parser.add_argument("--cleaning", choices=METHODS, default=d.method,
                         help="point cleaning (default: %(default)s)")
-    parser.add_argument("--outlier-k", type=int, default=d.k,
+    parser.add_argument("--outlier-k", type=int, default=d.outlier_neighbors,
                         help="neighbours of the outlier statistics (default: %(default)s)")
-    parser.add_argument("--outlier-std", type=float, default=d.std_ratio,
+    parser.add_argument("--outlier-std", type=float, default=d.outlier_std,
                         help="outlier threshold, standard deviations (default: %(default)s)")
-    parser.add_argument("--poisson-depth", type=int, default=d.depth,
+    parser.add_argument("--poisson-depth", type=int, default=d.poisson_depth,
                         help="Poisson octree depth (default: %(default)s)")
-    parser.add_argument("--poisson-trim", type=float, default=d.density_quantile,
+    parser.add_argument("--poisson-trim", type=float, default=d.poisson_trim,
                         help="share of least-supported Poisson vertices trimmed "
                         "(default: %(default)s)")
-    parser.add_argument("--poisson-max-shift", type=float, default=d.max_shift,
+    parser.add_argument("--poisson-max-shift", type=float, default=d.poisson_max_shift,
                         help="largest move onto the Poisson surface, m (default: %(default)s)")
-    parser.add_argument("--poisson-cell", type=float, default=d.cell,
+    parser.add_argument("--poisson-cell", type=float, default=d.poisson_cell,
                         help="target Poisson cell size, m (default: %(default)s)")
     parser.add_argument("--fit-radius", type=float, default=d.fit_radius,
                         help="radius of the local surface fit, m (default: %(default)s)")
@@ -193,5 +193,5 @@ def run(args):
                                others=outlines.polygons))
     geoparquet.write(args.output, columns, geometry, crs)
     ok = int((columns["status"] == "ok").sum())
-    progress(f"tile {args.tile}: {ok} / {len(rows)} shells lifted ({cleaning.mode}) in "
+    progress(f"tile {args.tile}: {ok} / {len(rows)} shells lifted ({cleaning.method}) in "
              f"{time.perf_counter() - t0:.1f} s -> {args.output}")
