@@ -50,6 +50,7 @@ from __future__ import annotations
 import functools
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import pythoncdt as cdt
@@ -64,61 +65,76 @@ _RULES = np.array(["end", "junction", "fit"], dtype=object)
 class Params:
     """Thresholds of the method; defaults are the paper's values.
 
+    The three thresholds the paper names (``max_points``, ``junction_share``,
+    ``max_opening_angle``) and ``prune_ratio`` are the keys of the workflow
+    config's ``centerline:`` section and the options of ``oysterflow
+    centerlines``, ``tile`` and ``merge`` of the same names. The others,
+    listed in :data:`INTERNAL`, are internal: they were tuned on generated
+    shells against the rules above (docs/centerline.md) and are no config
+    keys and no options; the library takes them (``Params(n_out=80)``).
+
     Attributes
     ----------
     max_points : int
         Outline points after resampling (paper: "limited up to 100").
-    prune_ratio : float
-        A side branch of the Voronoi tree shorter than this many inscribed
-        radii at its junction may be a trace of the outline's wiggles (a
-        growth lamella, a corner of the distal margin), not of the shell's
-        axis; 0 turns pruning off.
-    prune_overhang : float
-        Such a branch is pruned before the longest path is sought only if
-        the inscribed disc at its leaf reaches out of the disc at its
-        junction by less than this many junction radii. On generated shells
-        a wiggle's disc reaches out by 0-2%, the disc at the end of the
-        shell's axis (a broad hinge, the centre of a rounded distal margin,
-        left bare by the first round) mostly by 15-95%.
-    prune_passes : int
-        Pruning rounds; a second round removes the branches of branches
-        that the wobble of a freehand outline leaves on a rounded margin.
     junction_share : float
         Junctions closer to an end than this share of the line's length are
         inspected (paper: 30% / 70%).
     max_opening_angle : float
         A junction whose opening angle is below this marks a corner branch,
         degrees (paper: 155).
+    prune_ratio : float
+        Side branches of the Voronoi tree shorter than this many inscribed
+        radii at their junction are pruned, 0 = none: such a branch
+        may be a trace of the outline's wiggles (a growth lamella, a corner
+        of the distal margin), not of the shell's axis.
+    prune_overhang : float
+        Internal. Such a branch is pruned before the longest path is sought
+        only if the inscribed disc at its leaf reaches out of the disc at its
+        junction by less than this many junction radii. On generated shells
+        a wiggle's disc reaches out by 0-2%, the disc at the end of the
+        shell's axis (a broad hinge, the centre of a rounded distal margin,
+        left bare by the first round) mostly by 15-95%.
+    prune_passes : int
+        Internal. Pruning rounds; a second round removes the branches of
+        branches that the wobble of a freehand outline leaves on a rounded
+        margin.
     cover_tolerance : float
-        An end node whose inscribed disc lies within the disc of a node
-        further in, grown by this share of its radius, is passed over before
-        extending: at a rounded margin the path runs on from the centre of the
-        margin's circle in an arbitrary direction.
+        Internal. An end node whose inscribed disc lies within the disc of a
+        node further in, grown by this share of its radius, is passed over
+        before extending: at a rounded margin the path runs on from the
+        centre of the margin's circle in an arbitrary direction.
     cover_depth : int
-        End nodes inspected for such covered discs.
+        Internal. End nodes inspected for such covered discs.
     fit_share : float
-        Share of the line's length used for the line fit that extends an end.
+        Internal. Share of the line's length used for the line fit that
+        extends an end.
     lobe_tolerance : float
-        The path is re-routed at a junction farther than ``junction_share``
-        of its length from an end, where it turns into a corner (opening
-        angle under ``max_opening_angle``), if the junction's side branch
-        (in the unpruned tree) runs on straighter and its farthest disc
-        reaches at least ``1 - lobe_tolerance`` times as far from the
-        junction's centre as the disc at the path's end does: that end then
-        lies in a lobe of the outline (a lamella beside a broad hinge), and
-        the side branch is the shell's axis. On generated shells the axis
-        reaches 0.94-1.02 times as far as such a lobe, and no side branch
-        of a correct path passes both tests; 0 turns this off.
+        Internal. The path is re-routed at a junction farther than
+        ``junction_share`` of its length from an end, where it turns into a
+        corner (opening angle under ``max_opening_angle``), if the junction's
+        side branch (in the unpruned tree) runs on straighter and its
+        farthest disc reaches at least ``1 - lobe_tolerance`` times as far
+        from the junction's centre as the disc at the path's end does: that
+        end then lies in a lobe of the outline (a lamella beside a broad
+        hinge), and the side branch is the shell's axis. On generated shells
+        the axis reaches 0.94-1.02 times as far as such a lobe, and no side
+        branch of a correct path passes both tests; 0 turns this off.
     max_extension : float
-        An extension longer than this many inscribed radii at its start means
-        the fit ran along the shell, not to the margin; the end then falls
-        back to the sharpest junction (rule ``fit``).
+        Internal. An extension longer than this many inscribed radii at its
+        start means the fit ran along the shell, not to the margin; the end
+        then falls back to the sharpest junction (rule ``fit``).
     n_out : int
-        Vertices of the output LineString.
+        Internal. Vertices of the output LineString.
     end_share : float
-        Share of the length at each end over which hinge and distal widths
-        are averaged to tell the (narrower) hinge from the distal margin.
+        Internal. Share of the length at each end over which hinge and
+        distal widths are averaged to tell the (narrower) hinge from the
+        distal margin.
     """
+
+    INTERNAL: ClassVar[tuple[str, ...]] = (
+        "prune_overhang", "prune_passes", "lobe_tolerance", "cover_tolerance", "cover_depth",
+        "fit_share", "max_extension", "n_out", "end_share")
 
     max_points: int = 100
     prune_ratio: float = 1.0
