@@ -219,7 +219,7 @@ def main():
         for mode in ("outlier", "none"):
             rss, wall = measured([*exe, "tile", big, "--tiles", str(idx), "--outlines",
                                   str(work / "outlines.gpkg"), "--points",
-                                  str(work / "rss-tiles" / f"{big}.xyz"), "--cleaning", mode,
+                                  str(work / "rss-tiles" / f"{big}.xyz"), "--method", mode,
                                   "-o", str(work / f"rss-{mode}.parquet")])
             print(f"peak RSS tile (largest tile {big}, {n_big:,} points, {mode}): {rss:.2f} GB, "
                   f"{wall:.1f} s")

@@ -27,7 +27,7 @@ def run_reef(d, tile_size, origin=(0.0, 0.0), cleaning="outlier", name="run", ne
     rows = {}
     for t in tiles["tile"]:
         run_ok("tile", t, "--tiles", out / "tiles.parquet", "--outlines", d / "outlines.gpkg",
-               "--points", out / "points" / f"{t}.xyz", "--cleaning", cleaning,
+               "--points", out / "points" / f"{t}.xyz", "--method", cleaning,
                "-o", out / "tables" / f"{t}.parquet")
         table, geometry, crs = geoparquet.read(out / "tables" / f"{t}.parquet")
         assert crs.to_epsg() == 25833
@@ -103,7 +103,7 @@ def test_clip_then_lift_equals_tile_and_poisson_runs(demo, tmp_path):
         assert split.column(c).equals(whole.column(c)), c
     assert all(a.equals_exact(b, 1e-12) for a, b in zip(g_split, g_whole, strict=True))
     # The Poisson path, on the same tile.
-    run_ok("tile", t, *common, *points, "--cleaning", "poisson", "--poisson-depth", 7,
+    run_ok("tile", t, *common, *points, "--method", "poisson", "--poisson-depth", 7,
            "-o", tmp_path / "poisson.parquet")
     poisson, _, _ = geoparquet.read(tmp_path / "poisson.parquet")
     assert poisson.column("status").to_pylist() == ["ok"] * poisson.num_rows

@@ -28,13 +28,15 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
+from typing import ClassVar, Literal, get_args
 
 import numpy as np
 import shapely
 
 from oysterflow.errors import OysterflowError
 
-RELATIONS = ("mass", "volume")
+Relation = Literal["mass", "volume"]
+RELATIONS = get_args(Relation)
 
 
 @dataclass(frozen=True)
@@ -58,15 +60,18 @@ class Coefficients:
     t0 : float
         von Bertalanffy age at length zero, years.
     example : bool
-        True for the shipped example values, which are not a fit to data.
+        True for the shipped example values, which are not a fit to data; a
+        label, not a setting (:data:`INTERNAL`).
     """
+
+    INTERNAL: ClassVar[tuple[str, ...]] = ("example",)
 
     mass_a: float
     mass_b: float
     l_inf: float
     k: float
     t0: float = 0.0
-    relation: str = "mass"
+    relation: Relation = "mass"
     density: float = 2.71
     example: bool = False
 
@@ -110,7 +115,7 @@ class Tables:
     size_class: float = 0.05
     age_class: float = 1.0
     reef_area_m2: float | None = None
-    length_column: str = "length_3d"
+    length_column: Literal["length_3d", "length_2d"] = "length_3d"
 
     def __post_init__(self):
         for key in ("size_class", "age_class"):

@@ -51,9 +51,8 @@ class Cleaning:
     Attributes
     ----------
     method : {"surface", "poisson", "outlier", "none"}
-        Point cleaning: a robust local surface fit at the nodes, outlier
-        removal then Poisson surface reconstruction (paper, section 2.2),
-        outlier removal only, or none.
+        Point cleaning: a surface fit at the nodes, a Poisson surface,
+        outlier removal or none (the module's docstring).
     outlier_neighbors : int
         Neighbours of the kNN statistical outlier removal.
     outlier_std : float

@@ -23,6 +23,7 @@ within ``corridor`` (a hole in the scan) is bridged the same way.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import shapely
@@ -39,6 +40,7 @@ from oysterflow.clean import (
     thinning,
 )
 from oysterflow.clip import CellIndex
+from oysterflow.errors import OysterflowError
 from oysterflow.surface import fit_heights
 
 RADIUS_TO_EDGE = 0.7  # largest fit radius, as a share of the node's distance to the outline
@@ -47,27 +49,31 @@ POISSON_BATCH = 16  # shells per call of the Poisson worker (poisson_heights pac
 
 @dataclass(frozen=True)
 class Lifting:
-    """Lift settings (lengths in metres).
+    """Lift settings: the keys of the workflow config's ``lift:`` section and
+    the options of ``oysterflow tile``, ``clip`` and ``lift`` of the same names.
 
     Attributes
     ----------
     step : float
-        Node spacing along the 2D central line.
+        Node spacing along the 2D central line, m.
     corridor : float
-        Half-width of the strip of points around the line that the lift uses.
+        Half-width of the strip of points around the line that the lift uses, m.
     jump : float
-        A node whose Z differs from the running median of its neighbours by
-        more than this is a height jump and is dropped.
+        Height jump that drops a node, m: a node whose Z differs from the
+        running median of its neighbours by more than this is dropped.
     window : int
-        Nodes in the running median (odd).
+        Nodes in the running median (odd); internal (:data:`INTERNAL`): the
+        jump rule was tuned with it, it is not a config key.
     min_points : int
         Fewer clipped points than this gives ``failed:no_points``.
     rim : float
-        Nodes closer than this to the outline (the line's two ends) are not
-        measured: there the nearest points lie on the rim or beside the
+        Nodes this close to the outline are extrapolated, m: there (the
+        line's two ends) the nearest points lie on the rim or beside the
         crest, and the line would dip or rise at its tips; their height
         follows the slope of the measured nodes next to them.
     """
+
+    INTERNAL: ClassVar[tuple[str, ...]] = ("window",)
 
     step: float = 0.01
     corridor: float = 0.01
@@ -75,6 +81,10 @@ class Lifting:
     window: int = 5
     min_points: int = 10
     rim: float = 0.002
+
+    def __post_init__(self):
+        if not self.step > 0 or not self.corridor > 0:
+            raise OysterflowError("step and corridor must be positive")
 
 
 def densify(line, step: float) -> np.ndarray:

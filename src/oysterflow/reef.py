@@ -32,9 +32,14 @@ class Settings:
 
     Attributes
     ----------
-    overlap_field, convexity_field, complete_field : str or None
-        Outline fields with the overlap level (0-3), the convexity (up/down)
-        and the complete shell / fragment mark; None: not read.
+    overlap_field : str or None
+        Outline field with the overlap level (0 = free, 1-3 = encrusted); None: not read.
+    convexity_field : str or None
+        Outline field with the convexity (up/down); None: not read.
+    complete_field : str or None
+        Outline field marking complete shells (complete/fragment, 1/0, yes/no);
+        fragments keep their rows but leave the length statistics; None: all
+        complete.
     curved_threshold : float
         rel_residual above which a shell is flagged (paper, section 3: 0.20).
     digitising_error : float

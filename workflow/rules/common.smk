@@ -135,89 +135,24 @@ COPC = all(p.lower().endswith(".copc.laz") for p in POINTS)
 _preflight()
 
 
-def outline_options():
-    """The `--layer` / `--id-field` options of every command reading the outlines."""
+def setting_flags(*names):
+    """`--key value` for each setting named that is set: a top-level key, a section
+    (all its keys) or `section.key`. The flag is the key (oysterflow.cli.options
+    makes the commands' options of the settings dataclasses' fields), and an unset
+    (null) key leaves the command's default, its dataclass's."""
+    settings = {}
+    for name in names:
+        section, _, key = name.rpartition(".")
+        values = config.get(section, {}) if section else config
+        if not section and isinstance(values.get(key), dict):
+            settings.update(values[key])
+        else:
+            settings[key] = values.get(key)
     opts = []
-    if config["layer"]:
-        opts += ["--layer", config["layer"]]
-    if config["id_field"]:
-        opts += ["--id-field", config["id_field"]]
+    for key, value in settings.items():
+        if value is not None:
+            opts += [f"--{key.replace('_', '-')}", str(value)]
     return shlex.join(opts)
-
-
-def cleaning_options():
-    c = config["cleaning"]
-    return shlex.join(
-        map(
-            str,
-            [
-                "--cleaning",
-                c["method"],
-                "--outlier-k",
-                c["outlier_neighbors"],
-                "--outlier-std",
-                c["outlier_std"],
-                "--poisson-depth",
-                c["poisson_depth"],
-                "--poisson-trim",
-                c["poisson_trim"],
-                "--poisson-max-shift",
-                c["poisson_max_shift"],
-                "--poisson-cell",
-                c["poisson_cell"],
-                "--fit-radius",
-                c["fit_radius"],
-                "--fit-degree",
-                c["fit_degree"],
-            ],
-        )
-    )
-
-
-def centerline_options():
-    c = config["centerline"]
-    return shlex.join(
-        map(
-            str,
-            [
-                "--max-points",
-                c["max_points"],
-                "--junction-share",
-                c["junction_share"],
-                "--max-opening-angle",
-                c["max_opening_angle"],
-                "--prune-ratio",
-                c["prune_ratio"],
-            ],
-        )
-    )
-
-
-def lift_options():
-    c = config["lift"]
-    return shlex.join(
-        map(
-            str,
-            [
-                "--step",
-                c["step"],
-                "--corridor",
-                c["corridor"],
-                "--jump",
-                c["jump"],
-                "--min-points",
-                c["min_points"],
-                "--rim",
-                c["rim"],
-                "--bed-ring-width",
-                config["metrics"]["bed_ring_width"],  # the tile job's bed fit
-            ],
-        )
-    )
-
-
-def crs_options():
-    return shlex.join(["--crs-mode", config["points_crs"]])
 
 
 @cache
@@ -344,47 +279,19 @@ def tile_tables(wildcards):
     return [f"{TILES_DIR}/{tile}/{tile_digest(tile)}.parquet" for tile in tiles(wildcards)]
 
 
-def _setting_flags(section, keys):
-    """`--key value` for each key of the config section that is set: the flag is
-    the key, and an unset key leaves the command's default (its dataclass's)."""
-    opts = []
-    for key in keys:
-        value = config.get(section, {}).get(key)
-        if value is not None:
-            opts += [f"--{key.replace('_', '-')}", str(value)]
-    return shlex.join(opts)
-
-
-def metric_options():
-    """The merge's settings (oysterflow.reef.Settings)."""
-    return _setting_flags(
-        "metrics",
-        [
-            "curved_threshold",
-            "overlap_field",
-            "convexity_field",
-            "complete_field",
-            "digitising_error",
-            "uncertainty_draws",
-        ],
+# The merge's settings (oysterflow.reef.Settings): the metrics keys but the tile job's
+# bed_ring_width.
+MERGE_SETTINGS = [
+    f"metrics.{key}"
+    for key in (
+        "overlap_field",
+        "convexity_field",
+        "complete_field",
+        "curved_threshold",
+        "digitising_error",
+        "uncertainty_draws",
     )
-
-
-def evaluation_options():
-    """The buffer rings (oysterflow.evaluate.Settings) and the convexity field."""
-    return " ".join(
-        o
-        for o in (
-            _setting_flags("metrics", ["convexity_field"]),
-            _setting_flags("evaluation", ["ring_width", "rings"]),
-        )
-        if o
-    )
-
-
-def carbonate_options():
-    """oysterflow.carbonate.Coefficients and Tables, keyed as the config."""
-    return _setting_flags("carbonate", list(config.get("carbonate", {})))
+]
 
 
 # What each figure draws besides the shells table (oysterflow.cli.plots).
@@ -429,9 +336,9 @@ def plot_options(wildcards, input):
         opts += ["--tiles", input.tiles]
     if "evaluation" in input.keys():
         opts += ["--evaluation", os.path.dirname(input.evaluation)]
-    layer = outline_options() if "outlines" in input.keys() else ""
+    layer = setting_flags("layer", "id_field") if "outlines" in input.keys() else ""
     # the flag threshold the figures name
-    threshold = _setting_flags("metrics", ["curved_threshold"])
+    threshold = setting_flags("metrics.curved_threshold")
     return " ".join(part for part in (shlex.join(opts), layer, threshold) if part)
 
 

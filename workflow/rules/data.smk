@@ -11,9 +11,7 @@ checkpoint demo:
         truth=DEMO_FILES["truth"],
     params:
         out_dir=lambda wildcards, output: os.path.dirname(output.outlines),
-        n_shells=config["demo"]["n_shells"],
-        seed=config["demo"]["seed"],
-        density=config["demo"]["density"],
+        options=setting_flags("demo.n_shells", "demo.seed", "demo.density"),
     log:
         "logs/demo.log",
     threads: 1
@@ -23,5 +21,4 @@ checkpoint demo:
         mem_mb=2000,
         runtime=10,
     shell:
-        "oysterflow demo --out-dir {params.out_dir} --n-shells {params.n_shells}"
-        " --seed {params.seed} --density {params.density} > {log} 2>&1"
+        "oysterflow demo --out-dir {params.out_dir} {params.options} > {log} 2>&1"

@@ -18,9 +18,9 @@ rule merge:
             f"{RESULTS}/reef_summary.csv", caption="../report/reef_summary.rst", category="Tables"
         ),
     params:
-        outline_options=outline_options(),
-        metric_options=metric_options(),
-        centerline_options=centerline_options(),  # the intervals redraw the 2D lines
+        outline_options=setting_flags("layer", "id_field"),
+        metric_options=setting_flags(*MERGE_SETTINGS),
+        centerline_options=setting_flags("centerline"),  # the intervals redraw the 2D lines
     log:
         "logs/merge.log",
     threads: 1
@@ -52,8 +52,8 @@ rule evaluate:
         expand(f"{EVALUATION_DIR}/{{table}}.parquet", table=EVALUATION_TABLES),
     params:
         out_dir=lambda wildcards, output: os.path.dirname(output[0]),
-        outline_options=outline_options(),
-        options=evaluation_options(),
+        outline_options=setting_flags("layer", "id_field"),
+        options=setting_flags("metrics.convexity_field", "evaluation"),
     log:
         "logs/evaluate.log",
     threads: 1
@@ -74,7 +74,7 @@ rule carbonate:
     output:
         report(f"{RESULTS}/carbonate.csv", caption="../report/carbonate.rst", category="Tables"),
     params:
-        options=carbonate_options(),
+        options=setting_flags("carbonate"),
     log:
         "logs/carbonate.log",
     threads: 1

@@ -24,7 +24,7 @@ rule tiles:
         TILE_INDEX,
     params:
         tile_size=config["tile_size"],
-        outline_options=outline_options(),
+        outline_options=setting_flags("layer", "id_field"),
         content=lambda wildcards: outlines_digest(),
     log:
         "logs/tiles.log",
@@ -48,11 +48,12 @@ rule tile:
         f"{TILES_DIR}/{{tile}}/{{digest}}.parquet",
     params:
         points=tile_points_option,
-        outline_options=outline_options(),
-        centerline_options=centerline_options(),
-        cleaning_options=cleaning_options(),
-        lift_options=lift_options(),
-        crs_options=crs_options(),
+        outline_options=setting_flags("layer", "id_field"),
+        centerline_options=setting_flags("centerline"),
+        cleaning_options=setting_flags("cleaning"),
+        # and the ring of the bed fit
+        lift_options=setting_flags("lift", "metrics.bed_ring_width"),
+        crs_options=setting_flags("points_crs"),
     log:
         "logs/tile/{tile}/{digest}.log",
     priority: tile_priority

@@ -14,13 +14,10 @@ are the fields of :class:`~oysterflow.carbonate.Coefficients` and
 
 from __future__ import annotations
 
-from dataclasses import fields
-
 from oysterflow import carbonate
+from oysterflow.cli import options
 
-T = carbonate.Tables()
-KEYS = ("mass_a", "mass_b", "relation", "density", "l_inf", "k", "t0",
-        *(f.name for f in fields(carbonate.Tables)))
+SETTINGS = (carbonate.Coefficients, carbonate.Tables)
 
 
 def add_arguments(parser):
@@ -28,26 +25,14 @@ def add_arguments(parser):
     parser.add_argument("-o", "--output", required=True, help="carbonate tables CSV")
     parser.add_argument("--coefficients", default=None,
                         help="YAML file with a carbonate: section (config or calibrate output)")
-    parser.add_argument("--mass-a", type=float, help="a of mass [g] = a * (L [m])^b")
-    parser.add_argument("--mass-b", type=float, help="b of mass [g] = a * (L [m])^b")
-    parser.add_argument("--relation", choices=carbonate.RELATIONS,
-                        help="a * L^b gives the mass (g) or the volume (cm³)")
-    parser.add_argument("--density", type=float, help="shell density, g/cm³ (volume relation)")
-    parser.add_argument("--l-inf", type=float, help="von Bertalanffy L_inf, m")
-    parser.add_argument("--k", type=float, help="von Bertalanffy k, 1/year")
-    parser.add_argument("--t0", type=float, help="von Bertalanffy t0, years")
-    # table options default to None so that --coefficients can set them
-    parser.add_argument("--size-class", type=float, default=None,
-                        help=f"size class width, m (default: {T.size_class:g})")
-    parser.add_argument("--age-class", type=float, default=None,
-                        help=f"age class width, years (default: {T.age_class:g})")
-    parser.add_argument("--reef-area-m2", type=float, default=None,
-                        help="outlined reef area, m², for the production per m² (default: the "
-                        "convex hull of the central lines)")
-    parser.add_argument("--length-column", default=None,
-                        help=f"length used: length_3d or length_2d (default: {T.length_column})")
     parser.add_argument("--per-shell", default=None,
                         help="also write per-shell mass, age and production (.parquet or .csv)")
+    # unset options leave the value to --coefficients, then to the defaults
+    options.add_settings(parser, carbonate.Coefficients, "coefficients (config section "
+                         "carbonate; default: the EXAMPLE values)", defaults=carbonate.EXAMPLE,
+                         unset=True)
+    options.add_settings(parser, carbonate.Tables, "tables (config section carbonate)",
+                         unset=True)
 
 
 def run(args):
@@ -55,7 +40,8 @@ def run(args):
     from oysterflow.evaluate import to_arrow, write_csv
 
     mapping = carbonate.load_section(args.coefficients) if args.coefficients else {}
-    mapping.update({k: getattr(args, k) for k in KEYS if getattr(args, k) is not None})
+    keys = [f.name for cls in SETTINGS for f in options.setting_fields(cls)]
+    mapping.update({k: getattr(args, k) for k in keys if getattr(args, k) is not None})
     coefficients, tables = carbonate.settings_from_mapping(mapping)
     table, geometry, _ = geoparquet.read(args.shells)
     shells = carbonate.shell_columns(table, tables.length_column, source=args.shells)

@@ -5,49 +5,23 @@ from __future__ import annotations
 import sys
 import time
 
+from oysterflow.cli import options
+
 
 def add_arguments(parser):
+    from oysterflow.centerline import Params
+
     parser.add_argument("outlines", help="vector file of shell outlines (any format GDAL reads)")
     parser.add_argument("-o", "--output", required=True, help="GeoParquet file to write")
-    parser.add_argument("--layer", help="layer name (default: the first layer)")
-    parser.add_argument("--id-field", help="id field (default: shell_id, id or fid)")
+    options.add_outline_options(parser)
     parser.add_argument("--keep", nargs="*", default=[], metavar="FIELD",
                         help="outline fields to carry into the output")
-    add_centerline_arguments(parser)
     parser.add_argument("--threads", type=int, default=None,
                         help="batches of shells run side by side on this many threads; the "
                         "results do not depend on it (default: the CPUs this process may use)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
-
-
-def add_centerline_arguments(parser):
-    """The method's thresholds (docs/centerline.md); defaults are the paper's."""
-    from oysterflow.centerline import Params
-
-    d = Params()
-    parser.add_argument("--max-points", type=int, default=d.max_points,
-                        help="outline points after resampling (paper: %(default)s)")
-    parser.add_argument("--junction-share", type=float, default=d.junction_share,
-                        help="junctions within this share of the length from an end are "
-                        "inspected (paper: %(default)s)")
-    parser.add_argument("--max-opening-angle", type=float, default=d.max_opening_angle,
-                        help="opening angle below which a junction marks a corner branch, "
-                        "degrees (paper: %(default)s)")
-    parser.add_argument("--prune-ratio", type=float, default=d.prune_ratio,
-                        help="side branches shorter than this many inscribed radii are "
-                        "pruned (default: %(default)s; 0: no pruning)")
-
-
-def centerline_params(args):
-    """Params from the arguments of :func:`add_centerline_arguments`."""
-    from oysterflow.centerline import Params
-    from oysterflow.errors import OysterflowError
-
-    try:
-        return Params(max_points=args.max_points, junction_share=args.junction_share,
-                      max_opening_angle=args.max_opening_angle, prune_ratio=args.prune_ratio)
-    except ValueError as exc:
-        raise OysterflowError(str(exc)) from None
+    options.add_settings(parser, Params, "central line (config section centerline; the "
+                         "paper's defaults, docs/centerline.md)")
 
 
 def centerline_table(outlines, params, progress=None, threads=1):
@@ -71,12 +45,13 @@ def centerline_table(outlines, params, progress=None, threads=1):
 
 def run(args):
     from oysterflow import geoparquet
+    from oysterflow.centerline import Params
     from oysterflow.errors import OysterflowError
     from oysterflow.outlines import read_outlines
     from oysterflow.tiling import available_cpus
 
     started = time.perf_counter()
-    params = centerline_params(args)
+    params = options.settings(args, Params)
     if args.threads is not None and args.threads < 1:
         raise OysterflowError("--threads must be at least 1")
     threads = args.threads or available_cpus()

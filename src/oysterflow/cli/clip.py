@@ -16,63 +16,39 @@ import json
 import time
 
 import numpy as np
-import pyarrow as pa
 
-from oysterflow.cli.tile import (
-    add_cleaning_arguments,
-    add_lift_arguments,
-    add_tile_arguments,
-    cleaning_from,
-    lifting_from,
-    tile_outlines,
-    tile_points,
-)
-from oysterflow.errors import OysterflowError
-from oysterflow.pointcloud import progress
-
-META = b"oysterflow_clip"
+from oysterflow.clean import Cleaning
+from oysterflow.cli import options
+from oysterflow.lift import Lifting
+from oysterflow.progress import progress
 
 
 def add_arguments(parser):
-    add_tile_arguments(parser)
+    options.add_tile_arguments(parser)
     parser.add_argument("--centerlines", default=None,
                         help="GeoParquet of 2D central lines (from `oysterflow centerlines`) "
                         "holding this tile's shells: keep only the strip the lift uses")
-    add_cleaning_arguments(parser)
-    add_lift_arguments(parser)
     parser.add_argument("-o", "--output", required=True, help="clipped points Parquet")
-
-
-def read_lines(path, ids):
-    """2D central-line columns of a centerlines table, in the order of ``ids``."""
-    from oysterflow import geoparquet
-
-    table, geometry, _ = geoparquet.read(path)
-    have = np.asarray(table.column("shell_id").to_numpy(zero_copy_only=False)).astype(str)
-    where = {v: i for i, v in enumerate(have)}
-    missing = [v for v in np.asarray(ids).astype(str) if v not in where]
-    if missing:
-        raise OysterflowError(f"{path} has no central line for {len(missing)} shell(s) of the "
-                              f"tile, e.g. {missing[:5]}")
-    rows = np.array([where[v] for v in np.asarray(ids).astype(str)], dtype=np.int64)
-    lines = {name: table.column(name).to_numpy(zero_copy_only=False)[rows]
-             for name in table.column_names if name != "shell_id"}
-    lines["geometry"] = geometry[rows]
-    return lines
+    options.add_settings(parser, Cleaning, "cleaning (config section cleaning)")
+    options.add_settings(parser, Lifting, "lift (config section lift)")
 
 
 def run(args):
-    from oysterflow import geoparquet
+    import pyarrow as pa
+
+    from oysterflow import geoparquet, tilejob
     from oysterflow.clean import clean
     from oysterflow.clip import CellIndex
     from oysterflow.lift import shell_points
 
-    cleaning, lifting = cleaning_from(args), lifting_from(args)
-    tiles, row, crs, outlines, rows = tile_outlines(args)
+    cleaning, lifting = options.settings(args, Cleaning), options.settings(args, Lifting)
+    tiles, row, crs, outlines, rows = tilejob.tile_outlines(args.tiles, args.outlines, args.tile,
+                                                            args.layer, args.id_field)
     polygons = outlines.polygons[rows]
-    lines = (read_lines(args.centerlines, outlines.ids[rows])["geometry"]
+    lines = (tilejob.read_lines(args.centerlines, outlines.ids[rows])["geometry"]
              if args.centerlines else np.full(len(rows), None, dtype=object))
-    index = CellIndex(tile_points(args, tiles, row, crs))
+    index = CellIndex(tilejob.tile_points(args.points, args.points_crs, args.tile, tiles, row,
+                                          crs))
     t0 = time.perf_counter()
     n_points = np.zeros(len(rows), dtype=np.int64)
     kept = []
@@ -97,7 +73,7 @@ def run(args):
     meta = {"tile": args.tile, "cleaning": cleaning.method,
             "corridor": lifting.corridor if args.centerlines else None,
             "cleaning_settings": dataclasses.asdict(cleaning)}  # lift's surface fit reads them
-    table = table.replace_schema_metadata({META: json.dumps(meta).encode()})
+    table = table.replace_schema_metadata({tilejob.CLIP_META: json.dumps(meta).encode()})
     geoparquet.write_table(args.output, table)
     progress(f"clip {args.tile}: {int(n_points.sum()):,} points in {len(rows)} outlines, "
              f"{len(xyz):,} kept ({cleaning.method}) in {time.perf_counter() - t0:.1f} s "

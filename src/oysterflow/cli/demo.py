@@ -18,6 +18,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from oysterflow.cli import options
+from oysterflow.errors import OysterflowError
 from oysterflow.progress import progress
 
 DEMO_CRS = "EPSG:25833"
@@ -25,31 +27,40 @@ DEMO_CRS = "EPSG:25833"
 
 @dataclass(frozen=True)
 class Demo:
-    """The demo reef's settings; the first three are the config's ``demo`` section."""
+    """The demo reef's settings; the first three are the keys of the config's
+    ``demo:`` section.
+
+    Attributes
+    ----------
+    n_shells : int
+        Shells of the reef.
+    seed : int
+        Random seed of the reef and its cloud.
+    density : float
+        Points per cm² of the cloud (the Stetten reef has about 150).
+    n_files : int
+        LAZ files the cloud is split into.
+    noise : float
+        Standard deviation of the Z noise, m.
+    outliers : float
+        Share of flying outlier points.
+    """
 
     n_shells: int = 200
     seed: int = 0
-    density: float = 10.0       # points per cm²
+    density: float = 10.0
     n_files: int = 1
-    noise: float = 0.0005       # m
+    noise: float = 0.0005
     outliers: float = 0.001
+
+    def __post_init__(self):
+        if self.n_shells < 1 or self.n_files < 1 or not self.density > 0:
+            raise OysterflowError("--n-shells, --n-files and --density must be positive")
 
 
 def add_arguments(parser):
-    d = Demo()
     parser.add_argument("--out-dir", required=True, help="folder for the demo files")
-    parser.add_argument("--n-shells", type=int, default=d.n_shells,
-                        help="shells (default: %(default)s)")
-    parser.add_argument("--seed", type=int, default=d.seed,
-                        help="random seed (default: %(default)s)")
-    parser.add_argument("--density", type=float, default=d.density,
-                        help="points per cm² (default: %(default)s; the Stetten reef has ~150)")
-    parser.add_argument("--n-files", type=int, default=d.n_files,
-                        help="split the cloud into this many LAZ files (default: %(default)s)")
-    parser.add_argument("--noise", type=float, default=d.noise,
-                        help="Z noise standard deviation, m (default: %(default)s)")
-    parser.add_argument("--outliers", type=float, default=d.outliers,
-                        help="share of flying outlier points (default: %(default)s)")
+    options.add_settings(parser, Demo, "the demo reef (config section demo)")
 
 
 def write_vector(path, geometry, fields: dict, crs):
@@ -70,31 +81,29 @@ def cloud_paths(out_dir, n_files):
 
 def run(args):
     from oysterflow import geoparquet
-    from oysterflow.errors import OysterflowError
     from oysterflow.synth import reef
     from oysterflow.synth_cloud import ReefScene, write_cloud
 
-    if args.n_shells < 1 or args.n_files < 1 or not args.density > 0:
-        raise OysterflowError("--n-shells, --n-files and --density must be positive")
+    demo = options.settings(args, Demo)
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    r = reef(args.n_shells, seed=args.seed)
+    r = reef(demo.n_shells, seed=demo.seed)
     write_vector(out / "outlines.gpkg", r["outline"],
                  {"shell_id": r["shell_id"], "overlap": r["overlap"],
                   "convexity": r["convexity"].astype(str)}, DEMO_CRS)
     write_vector(out / "reference.gpkg", r["reference_line"], {"shell_id": r["shell_id"]},
                  DEMO_CRS)
-    scene = ReefScene(r, seed=args.seed)
+    scene = ReefScene(r, seed=demo.seed)
     truth = scene.truth()
-    paths = cloud_paths(out, args.n_files)
+    paths = cloud_paths(out, demo.n_files)
     tmp = [p.with_name(f".{p.stem}.{os.getpid()}.tmp.laz") for p in paths]
     try:
-        n = write_cloud(scene, tmp, density=args.density, seed=args.seed, noise=args.noise,
-                        outlier_share=args.outliers, crs=DEMO_CRS, report=progress)
+        n = write_cloud(scene, tmp, density=demo.density, seed=demo.seed, noise=demo.noise,
+                        outlier_share=demo.outliers, crs=DEMO_CRS, report=progress)
         for a, b in zip(tmp, paths, strict=True):
             os.replace(a, b)
     finally:
         for p in tmp:
             p.unlink(missing_ok=True)
     geoparquet.write(out / "truth.parquet", truth, r["true_line"], DEMO_CRS)
-    progress(f"demo: {args.n_shells} shells, {n:,} points in {len(paths)} file(s) -> {out}")
+    progress(f"demo: {demo.n_shells} shells, {n:,} points in {len(paths)} file(s) -> {out}")

@@ -17,9 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from oysterflow import evaluate
+from oysterflow.cli import options
 from oysterflow.errors import OysterflowError
-
-D = evaluate.Settings()
 
 
 def add_arguments(parser):
@@ -34,22 +33,18 @@ def add_arguments(parser):
                         "reference file, then --outlines (default: 'convexity' where present)")
     parser.add_argument("--outlines", default=None,
                         help="outline file to take the convexity field from")
-    parser.add_argument("--layer", default=None, help="layer of --outlines")
-    parser.add_argument("--id-field", default=None, help="id field of --outlines")
-    parser.add_argument("--ring-width", type=float, default=D.ring_width,
-                        help="buffer ring width, m (default: %(default)s, the paper's 0.5 cm)")
-    parser.add_argument("--rings", type=int, default=D.rings,
-                        help="number of rings (default: %(default)s)")
+    options.add_outline_options(parser, "--outlines")
     parser.add_argument("--partial", action="store_true",
                         help="LINES hold part of the reef (one tile): do not list references "
                         "of other shells as unmatched")
     parser.add_argument("--out-dir", required=True, help="folder for the evaluation tables")
+    options.add_settings(parser, evaluate.Settings, "buffer rings (config section evaluation)")
 
 
 def run(args):
     from oysterflow import geoparquet
 
-    settings = evaluate.Settings(ring_width=args.ring_width, rings=args.rings)
+    settings = options.settings(args, evaluate.Settings)
     table, geometry, crs = geoparquet.read(args.lines)
     if "shell_id" not in table.column_names:
         raise OysterflowError(f"{args.lines} has no shell_id column")

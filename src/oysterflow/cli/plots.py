@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from oysterflow import geoparquet, plots, reef
+from oysterflow.cli import options
 from oysterflow.errors import OysterflowError
 
 FIGURES = ("size_frequency", "length_2d_3d", "residual_histogram", "residual_vs_area",
@@ -25,8 +26,7 @@ def add_arguments(parser):
     parser.add_argument("--out-dir", required=True, help="folder for the PNG files")
     parser.add_argument("--outlines", default=None,
                         help="outline file, drawn on the map and in the QA gallery")
-    parser.add_argument("--layer", default=None, help="layer of --outlines")
-    parser.add_argument("--id-field", default=None, help="id field of --outlines")
+    options.add_outline_options(parser, "--outlines")
     parser.add_argument("--tiles", default=None,
                         help="tile index GeoParquet (oysterflow tiles), drawn on the map")
     parser.add_argument("--evaluation", default=None,
@@ -34,7 +34,7 @@ def add_arguments(parser):
     parser.add_argument("--curved-threshold", type=float,
                         default=reef.Settings.curved_threshold,
                         help="the merge's rel_residual flag threshold, named in the legends "
-                        "(default: %(default)s)")
+                        "(config metrics: curved_threshold; default: %(default)s)")
     parser.add_argument("--bin-width", type=float, default=0.02,
                         help="size-frequency class width, m (default: %(default)s)")
     parser.add_argument("--figure", action="append", choices=FIGURES + EVALUATION_FIGURES,

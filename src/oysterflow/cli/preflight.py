@@ -8,25 +8,22 @@ outline (:mod:`oysterflow.preflight`). ``snakemake -n`` runs the same checks.
 
 from __future__ import annotations
 
-from oysterflow.pointcloud import CRS_MODES
+from oysterflow.cli import options
 from oysterflow.progress import progress
 
 
 def add_arguments(parser):
     parser.add_argument("outlines", help="outline file")
     parser.add_argument("--points", nargs="+", required=True, help="LAS/LAZ/COPC files or globs")
-    parser.add_argument("--crs-mode", choices=CRS_MODES, default="check",
-                        help="how the cloud's CRS must relate to the outlines' "
-                        "(default: %(default)s; config key points_crs)")
-    parser.add_argument("--layer", default=None, help="layer of the outline file")
-    parser.add_argument("--id-field", default=None, help="id field of the outlines")
+    options.add_points_crs(parser)
+    options.add_outline_options(parser)
 
 
 def run(args):
     from oysterflow import preflight
 
     report = preflight.check(args.outlines, args.points, layer=args.layer,
-                             id_field=args.id_field, points_crs=args.crs_mode)
+                             id_field=args.id_field, points_crs=args.points_crs)
     for note in report.notes:
         progress(f"preflight: {note}")
     print(preflight.summary(report))

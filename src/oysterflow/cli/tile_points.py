@@ -12,17 +12,16 @@ from __future__ import annotations
 import os
 import time
 
+from oysterflow.cli import options
 from oysterflow.errors import OysterflowError
-from oysterflow.pointcloud import CRS_MODES, DEFAULT_CHUNK, Throttled, progress
+from oysterflow.pointcloud import DEFAULT_CHUNK, Throttled, progress
 
 
 def add_arguments(parser):
     parser.add_argument("points", nargs="+", help="LAS/LAZ files or globs")
     parser.add_argument("--tiles", required=True, help="tile index from `oysterflow tiles`")
     parser.add_argument("--out-dir", required=True, help="folder receiving <tile>.xyz files")
-    parser.add_argument("--crs-mode", choices=CRS_MODES, default="check",
-                        help="how the cloud's CRS must relate to the outlines' "
-                        "(default: %(default)s)")
+    options.add_points_crs(parser)
     parser.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK,
                         help="points decoded at a time (default: %(default)s)")
     parser.add_argument("--outlines", default=None,
@@ -34,15 +33,14 @@ def add_arguments(parser):
     parser.add_argument("--workers", type=int, default=1,
                         help="processes sharing the pass, each decoding a share of the points "
                         "with threads / workers threads (default: %(default)s)")
-    parser.add_argument("--layer", default=None, help="layer of --outlines")
-    parser.add_argument("--id-field", default=None, help="id field of --outlines")
+    options.add_outline_options(parser, "--outlines")
 
 
 def run(args):
     from oysterflow import pointcloud, tiling
 
     tiles, crs = tiling.read_index(args.tiles)
-    files, transforms = pointcloud.check_cloud(args.points, crs, args.crs_mode)
+    files, transforms = pointcloud.check_cloud(args.points, crs, args.points_crs)
     total = sum(f.point_count for f in files)
     progress(f"tile-points: {len(files)} file(s), {total:,} points, {len(tiles['tile'])} tiles")
     t0 = time.perf_counter()

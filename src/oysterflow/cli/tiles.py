@@ -7,6 +7,7 @@ outlines (the workflow re-runs a tile only when its digest changes).
 
 from __future__ import annotations
 
+from oysterflow.cli import options
 from oysterflow.pointcloud import progress
 from oysterflow.tiling import DEFAULT_MARGIN, DEFAULT_TILE_SIZE
 
@@ -21,8 +22,7 @@ def add_arguments(parser):
     parser.add_argument("--margin", type=float, default=DEFAULT_MARGIN,
                         help="halo beyond the farthest outline of a tile, m "
                         "(default: %(default)s)")
-    parser.add_argument("--layer", default=None, help="layer of the outline file")
-    parser.add_argument("--id-field", default=None, help="id field (default: auto-detected)")
+    options.add_outline_options(parser)
 
 
 def run(args):
