@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from oysterflow.atomic import atomic_path
+
 REEF_AREA = 459.0  # m², Stetten
 REEF_SHELLS = 10_284
 DENSITY = 150.0  # points per cm²
@@ -92,10 +94,10 @@ def _write_band(job):
     per_m2 = density * 1e4
     strips = max(int(np.ceil((x1 - x0) * (ymax - ymin) * per_m2 / 2_000_000)), 1)
     edges = np.linspace(ymin, ymax, strips + 1)
-    tmp = path.with_name(f".{path.stem}.tmp.laz")  # laspy compresses by the name
     total = 0
-    with laspy.open(tmp, mode="w", header=header,
-                    laz_backend=laspy.LazBackend.LazrsParallel) as writer:
+    # the temporary name keeps .laz, by which laspy compresses
+    with atomic_path(path) as tmp, laspy.open(tmp, mode="w", header=header,
+                                              laz_backend=laspy.LazBackend.LazrsParallel) as writer:
         for s in range(strips):
             rng = np.random.default_rng([seed, k, s])
             m = rng.poisson((x1 - x0) * (edges[s + 1] - edges[s]) * per_m2)
@@ -107,7 +109,6 @@ def _write_band(job):
             record.x, record.y, record.z = xy[:, 0], xy[:, 1], z
             writer.write_points(record)
             total += m
-    os.replace(tmp, path)
     return total
 
 
@@ -227,11 +228,10 @@ def append_outlines(path: Path, n: int = 10) -> None:
     id_column = names.index("shell_id")
     fields = [np.append(f, np.arange(f.max() + 1, f.max() + 1 + n) if k == id_column
                         else f[corner]) for k, f in enumerate(fields)]
-    tmp = path.with_name(".appended.gpkg")
-    pyogrio.raw.write(tmp, shapely.to_wkb(np.append(polygons, added)), fields, names,
-                      layer=meta.get("layer_name") or path.stem, driver="GPKG",
-                      geometry_type="Polygon", crs=meta["crs"])
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        pyogrio.raw.write(tmp, shapely.to_wkb(np.append(polygons, added)), fields, names,
+                          layer=meta.get("layer_name") or path.stem, driver="GPKG",
+                          geometry_type="Polygon", crs=meta["crs"])
 
 
 def du(path: Path) -> int:

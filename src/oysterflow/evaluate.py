@@ -15,14 +15,13 @@ orthophoto or DSM, so a 3D extracted line is projected first.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import shapely
 
+from oysterflow.atomic import atomic_path
 from oysterflow.errors import OysterflowError
 
 
@@ -428,31 +427,18 @@ def write_csv(path, columns: dict) -> None:
     """Write columns as CSV atomically (temporary file renamed into place)."""
     import pyarrow.csv
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    pyarrow.csv.write_csv(to_arrow(columns), tmp)
-    os.replace(tmp, path)
+    from oysterflow.geoparquet import arrow_table
+
+    with atomic_path(path) as tmp:
+        pyarrow.csv.write_csv(arrow_table(columns, nan_as_null=True), tmp)
 
 
 def write_tables(stem, columns: dict) -> list[Path]:
     """Write columns as ``<stem>.csv`` and ``<stem>.parquet``; return both paths."""
-    from oysterflow.geoparquet import write_table
+    from oysterflow.geoparquet import arrow_table, write_table
 
     stem = Path(stem)
     csv, parquet = stem.with_suffix(".csv"), stem.with_suffix(".parquet")
     write_csv(csv, columns)
-    write_table(parquet, to_arrow(columns))
+    write_table(parquet, arrow_table(columns, nan_as_null=True))
     return [csv, parquet]
-
-
-def to_arrow(columns: dict) -> pa.Table:
-    """An Arrow table of numpy columns; NaN and None become nulls (empty in CSV)."""
-    arrays = {}
-    for name, values in columns.items():
-        values = np.asarray(values)
-        if values.dtype == object:
-            arrays[name] = pa.array(values.tolist())
-        else:
-            arrays[name] = pa.array(values, from_pandas=True)
-    return pa.table(arrays)

@@ -8,7 +8,6 @@ killed job never leaves a half-written table behind.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +15,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import shapely
 
+from oysterflow.atomic import atomic_path
 from oysterflow.errors import OysterflowError
 
 GEO_KEY = b"geo"
@@ -63,7 +63,7 @@ def write(path, columns: dict, geometry, crs=None, geometry_column: str = "geome
         Anything pyproj understands; None writes an explicit unknown CRS.
     """
     geometry = np.asarray(geometry, dtype=object)
-    arrays = {name: _to_arrow(values) for name, values in columns.items()}
+    arrays = {name: arrow_column(values) for name, values in columns.items()}
     arrays[geometry_column] = _variable_width(shapely.to_wkb(geometry, flavor="iso").tolist(),
                                               binary=True)
     table = pa.table(arrays)
@@ -83,24 +83,40 @@ def write(path, columns: dict, geometry, crs=None, geometry_column: str = "geome
 
 def write_table(path, table: pa.Table) -> None:
     """Write any Arrow table to Parquet atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    pq.write_table(table, tmp, compression="zstd")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
 
 
-def _to_arrow(values):
+def arrow_table(columns: dict, nan_as_null: bool = False) -> pa.Table:
+    """An Arrow table of numpy columns (:func:`arrow_column`)."""
+    return pa.table({name: arrow_column(values, nan_as_null) for name, values in columns.items()})
+
+
+def arrow_column(values, nan_as_null: bool = False):
     """An Arrow array of a numpy column, built from its buffers: zero copy for
     numbers, and never through ``pa.array`` for numbers, flags and text, as it
-    loads pandas (0.3 s) to check whether its input is a pandas object."""
+    loads pandas (0.3 s) to check whether its input is a pandas object. With
+    ``nan_as_null``, NaN becomes null (an empty CSV field).
+
+    Examples
+    --------
+    >>> arrow_column(np.array([1.5, np.nan]), nan_as_null=True).to_pylist()
+    [1.5, None]
+    >>> arrow_column(np.array(["a", None], dtype=object)).to_pylist()
+    ['a', None]
+    """
     if isinstance(values, pa.Array | pa.ChunkedArray):
         return values
     values = np.asarray(values)
     if values.dtype.kind in "iuf":
         values = np.ascontiguousarray(values)
+        valid = None
+        missing = np.isnan(values) if nan_as_null and values.dtype.kind == "f" else None
+        if missing is not None and missing.any():
+            valid = pa.py_buffer(np.packbits(~missing, bitorder="little"))
         return pa.Array.from_buffers(pa.from_numpy_dtype(values.dtype), len(values),
-                                     [None, pa.py_buffer(values)])
+                                     [valid, pa.py_buffer(values)],
+                                     null_count=0 if valid is None else int(missing.sum()))
     if values.dtype.kind == "b":
         return pa.Array.from_buffers(pa.bool_(), len(values),
                                      [None, pa.py_buffer(np.packbits(values, bitorder="little"))])

@@ -15,7 +15,6 @@ visual appearance (section 3.1).
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +25,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from oysterflow import metrics
+from oysterflow.atomic import atomic_path
 
 CM = 100.0
 COLORS = {"ok": "#4a6fa5", "curved": "#d62728", "encrusted": "#ff7f0e", "residual": "#9467bd",
@@ -36,12 +36,9 @@ GALLERY_SIZE = 24
 
 def save(fig: Figure, path, dpi: int = 120) -> Path:
     """Write a figure as PNG atomically (temporary file renamed into place)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-    os.replace(tmp, path)
-    return path
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+    return Path(path)
 
 
 def _figure(width=7.5, height=5.0, **kw) -> Figure:

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from oysterflow.atomic import atomic_path
 from oysterflow.errors import OysterflowError
 
 # Words that unset an optional config key on the command line
@@ -192,10 +193,8 @@ def check_once(stamp, outlines, points, layer=None, id_field=None,
     except (OSError, ValueError, KeyError, TypeError):
         pass
     report = check(outlines, points, layer, id_field, points_crs)
-    stamp.parent.mkdir(parents=True, exist_ok=True)
-    tmp = stamp.with_name(f".{stamp.name}.{os.getpid()}")
-    tmp.write_text(json.dumps({"key": key, "report": asdict(report)}))
-    os.replace(tmp, stamp)
+    with atomic_path(stamp) as tmp:
+        tmp.write_text(json.dumps({"key": key, "report": asdict(report)}))
     return report
 
 

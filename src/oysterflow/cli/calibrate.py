@@ -13,12 +13,12 @@ The CSV needs one length column, ``length_m``, ``length_cm`` or
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
 from oysterflow import carbonate
+from oysterflow.atomic import atomic_path
 from oysterflow.errors import OysterflowError
 
 
@@ -57,8 +57,5 @@ def run(args):
 
 
 def _write_text(path, text):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)

@@ -37,7 +37,7 @@ def add_arguments(parser):
 
 def run(args):
     from oysterflow import geoparquet
-    from oysterflow.evaluate import to_arrow, write_csv
+    from oysterflow.evaluate import write_csv
 
     mapping = carbonate.load_section(args.coefficients) if args.coefficients else {}
     keys = [f.name for cls in SETTINGS for f in options.setting_fields(cls)]
@@ -56,7 +56,7 @@ def run(args):
         out = carbonate.shells_per_shell(
             table.column("shell_id").to_numpy(zero_copy_only=False), shells, coefficients)
         if str(args.per_shell).endswith(".parquet"):
-            geoparquet.write_table(args.per_shell, to_arrow(out))
+            geoparquet.write_table(args.per_shell, geoparquet.arrow_table(out, nan_as_null=True))
         else:
             write_csv(args.per_shell, out)
     total = result["table"] == "total"

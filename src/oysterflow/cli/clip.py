@@ -65,9 +65,10 @@ def run(args):
     offsets = np.r_[0, np.cumsum([len(p) for p in kept])].astype(np.int32)
     xyz = np.concatenate(kept) if kept else np.zeros((0, 3))
     table = pa.table({
-        "shell_id": pa.array(outlines.ids[rows].tolist()),
-        "n_points": n_points,
-        **{axis: pa.ListArray.from_arrays(offsets, pa.array(xyz[:, k]))
+        "shell_id": geoparquet.arrow_column(outlines.ids[rows]),
+        "n_points": geoparquet.arrow_column(n_points),
+        **{axis: pa.ListArray.from_arrays(geoparquet.arrow_column(offsets),
+                                          geoparquet.arrow_column(xyz[:, k]))
            for k, axis in enumerate("xyz")},
     })
     meta = {"tile": args.tile, "cleaning": cleaning.method,

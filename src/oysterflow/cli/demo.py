@@ -14,10 +14,11 @@ Every file is written under a temporary name and renamed into place.
 
 from __future__ import annotations
 
-import os
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
+from oysterflow.atomic import atomic_path
 from oysterflow.cli import options
 from oysterflow.errors import OysterflowError
 from oysterflow.progress import progress
@@ -67,10 +68,8 @@ def write_vector(path, geometry, fields: dict, crs):
     """Write a one-layer GeoPackage atomically (the layer named after the file)."""
     from oysterflow import outlines
 
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.gpkg")
-    outlines.write_vector(tmp, geometry, fields, crs=crs, layer=path.stem)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        outlines.write_vector(tmp, geometry, fields, crs=crs, layer=Path(path).stem)
 
 
 def cloud_paths(out_dir, n_files):
@@ -96,14 +95,9 @@ def run(args):
     scene = ReefScene(r, seed=demo.seed)
     truth = scene.truth()
     paths = cloud_paths(out, demo.n_files)
-    tmp = [p.with_name(f".{p.stem}.{os.getpid()}.tmp.laz") for p in paths]
-    try:
+    with ExitStack() as files:  # all renamed into place once all are written
+        tmp = [files.enter_context(atomic_path(p)) for p in paths]
         n = write_cloud(scene, tmp, density=demo.density, seed=demo.seed, noise=demo.noise,
                         outlier_share=demo.outliers, crs=DEMO_CRS, report=progress)
-        for a, b in zip(tmp, paths, strict=True):
-            os.replace(a, b)
-    finally:
-        for p in tmp:
-            p.unlink(missing_ok=True)
     geoparquet.write(out / "truth.parquet", truth, r["true_line"], DEMO_CRS)
     progress(f"demo: {demo.n_shells} shells, {n:,} points in {len(paths)} file(s) -> {out}")

@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from oysterflow.atomic import atomic_path
 from oysterflow.errors import OysterflowError
 
 MAGIC = b"OYSTCEL1"
@@ -221,24 +222,19 @@ def write_part(path, raw: np.ndarray, scales, offsets, cell_size: float = DEFAUL
     head = dict(header or {}, scales=list(map(float, scales)),
                 offsets=list(map(float, offsets)), cell_size=float(cell_size), points=int(n))
     head_raw = json.dumps(head).encode()
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as out:
-            out.write(MAGIC + struct.pack("<Q", len(head_raw)) + head_raw)
-            table_at = out.tell()
-            out.write(table.tobytes())
-            offset = out.tell()
-            with ThreadPoolExecutor(min(4, os.cpu_count() or 1)) as pool:  # zstd frees the GIL
-                for c, (base, widths, data) in enumerate(pool.map(encode, range(len(table)))):
-                    table["base"][c], table["width"][c] = base, widths
-                    table["offset"][c], table["nbytes"][c] = offset, len(data)
-                    out.write(data)
-                    offset += len(data)
-            out.seek(table_at)
-            out.write(table.tobytes())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_path(path) as tmp, open(tmp, "wb") as out:
+        out.write(MAGIC + struct.pack("<Q", len(head_raw)) + head_raw)
+        table_at = out.tell()
+        out.write(table.tobytes())
+        offset = out.tell()
+        with ThreadPoolExecutor(min(4, os.cpu_count() or 1)) as pool:  # zstd frees the GIL
+            for c, (base, widths, data) in enumerate(pool.map(encode, range(len(table)))):
+                table["base"][c], table["width"][c] = base, widths
+                table["offset"][c], table["nbytes"][c] = offset, len(data)
+                out.write(data)
+                offset += len(data)
+        out.seek(table_at)
+        out.write(table.tobytes())
     return n
 
 

@@ -9,10 +9,12 @@ finished, so a killed pass leaves no partial tile.
 from __future__ import annotations
 
 import os
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
 
+from oysterflow.atomic import atomic_path
 from oysterflow.tiling.routing import TileRouter
 from oysterflow.tiling.xyz import _join_parts, _write_block, _write_header
 
@@ -54,29 +56,31 @@ def write_tile_points(files, transforms, tiles: dict, out_dir, chunk_size: int =
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    for stale in out_dir.glob(".*.xyz.*.tmp"):  # left by a killed pass
+    for stale in out_dir.glob(".*.tmp.xyz"):  # left by a killed pass
         stale.unlink(missing_ok=True)
     router = TileRouter(tiles, outlines)
     names = tiles["tile"]
     shares = _shares(files, workers, chunk_size)
     if threads is None:
         threads = max(1, available_cpus() // len(shares))
-    tmp = [[out_dir / f".{name}.xyz.{os.getpid()}.{w}.tmp" for name in names]
-           for w in range(len(shares))]
-    try:
-        if len(shares) == 1:
-            counts = [_pass_share(router, files, transforms, chunk_size, threads, report,
-                                  shares[0], tmp[0], "")]
-        else:
-            counts = _parallel_pass(router, files, transforms, chunk_size, threads, report,
-                                    shares, tmp)
-        total = np.sum(counts, axis=0)
-        for t, name in enumerate(names):
-            _join_parts([paths[t] for paths in tmp], total[t])
-            os.replace(tmp[0][t], out_dir / f"{name}.xyz")
-    finally:
-        for path in (p for paths in tmp for p in paths):
-            path.unlink(missing_ok=True)
+    finals = [out_dir / f"{name}.xyz" for name in names]
+    with ExitStack() as outputs:  # every tile's file renamed into place once all are joined
+        tmp = [[outputs.enter_context(atomic_path(path)) for path in finals]]
+        tmp += [[path.with_name(f".{path.stem}.{os.getpid()}.{w}.tmp.xyz") for path in finals]
+                for w in range(1, len(shares))]
+        try:
+            if len(shares) == 1:
+                counts = [_pass_share(router, files, transforms, chunk_size, threads, report,
+                                      shares[0], tmp[0], "")]
+            else:
+                counts = _parallel_pass(router, files, transforms, chunk_size, threads, report,
+                                        shares, tmp)
+            total = np.sum(counts, axis=0)
+            for t in range(len(names)):
+                _join_parts([paths[t] for paths in tmp], total[t])
+        finally:
+            for path in (p for paths in tmp[1:] for p in paths):
+                path.unlink(missing_ok=True)
     return dict(zip(names.tolist(), total.tolist(), strict=True))
 
 

@@ -9,13 +9,13 @@ grid.
 
 from __future__ import annotations
 
-import os
 import shutil
 import struct
 from pathlib import Path
 
 import numpy as np
 
+from oysterflow.atomic import atomic_path
 from oysterflow.errors import OysterflowError
 
 MAGIC = b"OYSTXYZ3"
@@ -46,13 +46,10 @@ def _write_block(f, columns, scales=(1.0,) * 3, offsets=(0.0,) * 3):
 def write_points(path, xyz: np.ndarray) -> None:
     """Write points as one tile-points file (atomically)."""
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    _write_header(tmp, len(xyz))
-    with open(tmp, "ab") as f:
-        _write_block(f, xyz.T)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        _write_header(tmp, len(xyz))
+        with open(tmp, "ab") as f:
+            _write_block(f, xyz.T)
 
 
 
