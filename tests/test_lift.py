@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 import shapely
-from _points_helpers import REALDATA
+from conftest import REALDATA
 
 from oysterflow.clean import Cleaning, OutlierTest
 from oysterflow.lift import Lifting, densify, height_jumps, lift_line, lift_shells

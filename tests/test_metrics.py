@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import shapely
+from conftest import length_3d
 
 from oysterflow import metrics, synth
 
@@ -14,11 +15,6 @@ def arched(line_2d, arch, tilt_deg=0.0, n=200):
     xy = shapely.get_coordinates(shapely.line_interpolate_point(line_2d, s))
     z = arch * length * np.sin(np.pi * s / length) - np.tan(np.radians(tilt_deg)) * s
     return shapely.LineString(np.c_[xy, z])
-
-
-def length_3d(line):
-    xyz = shapely.get_coordinates(line, include_z=True)
-    return float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum())
 
 
 @pytest.mark.parametrize("bearing", [0.0, 30.0, 90.0, 135.0, 180.0, 255.0, 359.0])

@@ -4,7 +4,7 @@ import laspy
 import numpy as np
 import pytest
 import shapely
-from _points_helpers import REALDATA
+from conftest import REALDATA
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

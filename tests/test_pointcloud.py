@@ -2,7 +2,7 @@ import shutil
 
 import numpy as np
 import pytest
-from _points_helpers import REALDATA, patch_header, plane_points, write_las
+from conftest import REALDATA, patch_header, plane_points, write_las
 
 from oysterflow import pointcloud
 from oysterflow.errors import OysterflowError

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 import shapely
-from _points_helpers import write_las
+from conftest import write_las
 
 from oysterflow import pointcloud, tiling
 from oysterflow.errors import OysterflowError

@@ -3,7 +3,7 @@
 Each workflow run happens once per session in its own working directory
 (:func:`workflow_run`) and is shared by the tests that read it: a clean run,
 a second clean run (determinism), a run killed with SIGKILL and resumed, and
-(in test_slurm.py) a run through the SLURM profile.
+(in test_workflow_slurm.py) a run through the SLURM profile.
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@ import pyarrow.csv
 import pyogrio.raw
 import pytest
 import shapely
+from conftest import length_3d
 
 from oysterflow import geoparquet, synth
 from oysterflow.cli import main
@@ -18,11 +19,6 @@ def arched(line_2d, arch, n=60):
     xy = shapely.get_coordinates(shapely.line_interpolate_point(line_2d, s))
     z = 100 + arch * line_2d.length * np.sin(np.pi * s / line_2d.length)
     return shapely.LineString(np.c_[xy, z])
-
-
-def length_3d(line):
-    return float(np.linalg.norm(np.diff(shapely.get_coordinates(line, include_z=True),
-                                        axis=0), axis=1).sum())
 
 
 @pytest.fixture

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from _points_helpers import plane_points, write_las
+from conftest import plane_points, write_las
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

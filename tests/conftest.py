@@ -1,4 +1,5 @@
-"""Shared builders for the point-cloud tests (imported by the test modules)."""
+"""Helpers shared by the test modules (``from conftest import ...``): LAS/LAZ files,
+points, the real data folder and the length of a 3D line."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 
 import laspy
 import numpy as np
+import shapely
 
 # ../shared/realdata beside the repository; OYSTERFLOW_REALDATA names another place
 # (a git worktree elsewhere).
@@ -42,3 +44,9 @@ def patch_header(path, fmt, offset, value):
     with open(path, "r+b") as f:
         f.seek(offset)
         f.write(struct.pack(fmt, value))
+
+
+def length_3d(line):
+    """Length of a LineString Z, m (the sum of its 3D segments)."""
+    xyz = shapely.get_coordinates(line, include_z=True)
+    return float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum())

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
-from _points_helpers import REALDATA
+from conftest import REALDATA
 
 from oysterflow import pointcloud, tiling
 from oysterflow.clean import remove_outliers
