@@ -2,6 +2,9 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: >
   oysterflow workflow configuration. Every key is documented in config/README.md.
   Lengths are metres. Unknown keys are refused, so a typo is an error that names the key.
+  A key of a settings section is the field of its dataclass (config/README.md) and the
+  command option --key; a default stated here is the dataclass's (tests/test_cli_options.py),
+  and a key without one passes no option, leaving the dataclass's default.
 type: object
 additionalProperties: false
 properties:
@@ -97,6 +100,7 @@ properties:
   centerline:
     type: object
     additionalProperties: false
+    description: the fields of oysterflow.centerline.Params (its INTERNAL fields are no keys)
     default: {}
     properties:
       max_points:
@@ -124,6 +128,7 @@ properties:
   cleaning:
     type: object
     additionalProperties: false
+    description: the fields of oysterflow.clean.Cleaning
     default: {}
     properties:
       method:
@@ -176,6 +181,7 @@ properties:
   lift:
     type: object
     additionalProperties: false
+    description: the fields of oysterflow.lift.Lifting (but the internal window)
     default: {}
     properties:
       step:

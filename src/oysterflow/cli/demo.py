@@ -29,7 +29,8 @@ DEMO_CRS = "EPSG:25833"
 @dataclass(frozen=True)
 class Demo:
     """The demo reef's settings; the first three are the keys of the config's
-    ``demo:`` section.
+    ``demo:`` section (the workflow's demo is one ``cloud.laz`` with the
+    generator's noise and outliers).
 
     Attributes
     ----------
