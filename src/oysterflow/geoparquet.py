@@ -96,7 +96,10 @@ def arrow_column(values, nan_as_null: bool = False):
     """An Arrow array of a numpy column, built from its buffers: zero copy for
     numbers, and never through ``pa.array`` for numbers, flags and text, as it
     loads pandas (0.3 s) to check whether its input is a pandas object. With
-    ``nan_as_null``, NaN becomes null (an empty CSV field).
+    ``nan_as_null``, the nulls are those of ``pa.array(values,
+    from_pandas=True)``: NaN becomes null (an empty CSV field), and an object
+    column without any value (empty, or all None) is of Arrow's null type;
+    without, such a column is text, so that tile tables concatenate.
 
     Examples
     --------
@@ -104,6 +107,9 @@ def arrow_column(values, nan_as_null: bool = False):
     [1.5, None]
     >>> arrow_column(np.array(["a", None], dtype=object)).to_pylist()
     ['a', None]
+    >>> empty = np.array([], dtype=object)
+    >>> arrow_column(empty).type, arrow_column(empty, nan_as_null=True).type
+    (DataType(string), DataType(null))
     """
     if isinstance(values, pa.Array | pa.ChunkedArray):
         return values
@@ -122,6 +128,8 @@ def arrow_column(values, nan_as_null: bool = False):
                                      [None, pa.py_buffer(np.packbits(values, bitorder="little"))])
     items = values.tolist()
     kinds = {type(v) for v in items if v is not None}
+    if nan_as_null and not kinds and values.dtype == object:
+        return pa.nulls(len(items))  # the type pa.array(from_pandas=True) gives it
     if kinds <= {str} or kinds == {bytes}:
         return _variable_width(items, binary=kinds == {bytes})
     return pa.array(items)
