@@ -126,7 +126,7 @@ def parse_time(work: Path, n_outlines: int):
     write_vector(reef_dir / "outlines.gpkg", r["outline"],
                  {"shell_id": r["shell_id"], "overlap": r["overlap"],
                   "convexity": r["convexity"].astype(str)}, crs="EPSG:25833")
-    (reef_dir / "cloud.laz").touch()  # the dry run never reads the cloud
+    write_corners(reef_dir / "cloud.laz", r["outline"])  # the dry run reads only its header
     config = reef_dir / "config.yaml"
     config.write_text(f"outlines: {reef_dir}/outlines.gpkg\npoints: {reef_dir}/cloud.laz\n"
                       "reference: null\n")
@@ -146,6 +146,23 @@ def parse_time(work: Path, n_outlines: int):
           f"(+{current - rules:.2f} s over --list-rules, DAG of {n_tiles} tiles included)")
     print(f"snakemake -n, outlines newer than the index:      {stale:.2f} s "
           f"(+{stale - current:.2f} s: digests computed at parse, once per outline change)")
+
+
+def write_corners(path, outlines):
+    """A LAZ file of four points at the corners of the outlines' extent: a header
+    the dry run's checks accept (oysterflow.preflight)."""
+    import laspy
+    import numpy as np
+    import shapely
+    from pyproj import CRS
+
+    x0, y0, x1, y1 = shapely.total_bounds(outlines)
+    header = laspy.LasHeader(point_format=0, version="1.2")
+    header.scales, header.offsets = np.full(3, 1e-4), np.array([np.floor(x0), np.floor(y0), 0.0])
+    header.add_crs(CRS.from_user_input("EPSG:25833"))
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = np.array([x0, x1, x0, x1]), np.array([y0, y0, y1, y1]), np.zeros(4)
+    las.write(str(path))
 
 
 def pq_rows(path) -> int:

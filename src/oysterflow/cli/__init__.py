@@ -1,8 +1,10 @@
 """The ``oysterflow`` command line.
 
 Each subcommand lives in its own module under :mod:`oysterflow.cli` with two
-functions, ``add_arguments(parser)`` and ``run(args)``. Only the chosen
-subcommand's module is imported, so start-up stays cheap.
+functions, ``add_arguments(parser)`` and ``run(args)``; none imports another,
+and the options they share, those of the settings dataclasses among them, come
+from :mod:`oysterflow.cli.options`. Only the chosen subcommand's module is
+imported, so start-up stays cheap.
 """
 
 from __future__ import annotations

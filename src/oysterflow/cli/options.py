@@ -32,6 +32,7 @@ from oysterflow.errors import OysterflowError
 
 LONG = 100  # characters of help beyond which a sentence is cut at its first colon
 
+
 def flag(name: str) -> str:
     """The option of a setting: ``poisson_trim`` -> ``--poisson-trim``."""
     return "--" + name.replace("_", "-")
