@@ -118,12 +118,12 @@ def add_settings(parser, cls, title: str, *, defaults=None, unset: bool = False)
                            help=(helps.get(f.name, "") + shown).replace("%", "%%"))
 
 
-def settings(args, cls, **extra):
-    """``cls`` from the options :func:`add_settings` added (and ``extra``); None
-    values are left to the dataclass's defaults. A refused value is an
+def settings(args, cls):
+    """``cls`` from the options :func:`add_settings` added; None values are left
+    to the dataclass's defaults. A refused value is an
     :class:`~oysterflow.errors.OysterflowError`."""
     given = {f.name: getattr(args, f.name) for f in setting_fields(cls)}
-    given = {k: v for k, v in given.items() if v is not None} | extra
+    given = {k: v for k, v in given.items() if v is not None}
     try:
         return cls(**given)
     except ValueError as exc:
