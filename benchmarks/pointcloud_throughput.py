@@ -152,7 +152,7 @@ def main():
     parser.add_argument("--density", type=float, default=150.0)
     parser.add_argument("--tile-size", type=float, default=tiling.DEFAULT_TILE_SIZE)
     parser.add_argument("--rss", action="store_true", help="also measure peak RSS per step")
-    parser.add_argument("--cleaning", default=Cleaning().mode,
+    parser.add_argument("--cleaning", default=Cleaning().method,
                         help="cleaning of the chain's tile jobs (default: %(default)s)")
     args = parser.parse_args()
     work = make_reef(Path(args.work_dir), args.n_shells, args.density)
@@ -219,7 +219,7 @@ def main():
         for mode in ("outlier", "none"):
             rss, wall = measured([*exe, "tile", big, "--tiles", str(idx), "--outlines",
                                   str(work / "outlines.gpkg"), "--points",
-                                  str(work / "rss-tiles" / f"{big}.xyz"), "--cleaning", mode,
+                                  str(work / "rss-tiles" / f"{big}.xyz"), "--method", mode,
                                   "-o", str(work / f"rss-{mode}.parquet")])
             print(f"peak RSS tile (largest tile {big}, {n_big:,} points, {mode}): {rss:.2f} GB, "
                   f"{wall:.1f} s")
