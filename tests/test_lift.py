@@ -189,3 +189,25 @@ def test_every_cleaning_lifts_a_real_scan_shrunk_to_a_shell():
     assert 0.08 <= length["surface"] < length["none"]
     assert 0.08 <= length["poisson"] < length["none"]
     assert abs(length["surface"] - length["poisson"]) < 1e-4
+
+
+def test_lifting_clipped_points_equals_lifting_the_tile():
+    from oysterflow.clip import CellIndex
+    from oysterflow.lift import lift_clipped, shell_points
+
+    outline, line = lens(half_width=0.04), shapely.LineString([(0, 0), (0.2, 0)])
+    pts = ridge_points(outline, noise=0.0005, seed=3)
+    outlines, lines = [outline, outline, outline], [line, None, line]
+    whole = lift_shells(pts, outlines, lines)  # the default: surface fit
+    n_points, strip = shell_points(CellIndex(pts), outline, line, Lifting())
+    from_strips = lift_clipped([strip, pts, strip], [n_points, n_points, 3], outlines, lines,
+                               Cleaning())
+    from_outlines = lift_clipped([pts, pts, pts], [n_points] * 3, outlines, lines, Cleaning(),
+                                 whole_outlines=True)
+    true = 0.2 * np.hypot(1, 0.2)
+    assert abs(whole["length_3d"][0] - true) < 1e-3
+    for out in (from_strips, from_outlines):
+        assert out["length_3d"][0] == whole["length_3d"][0]
+        assert out["status"][1] == ""  # no 2D line: nothing to lift
+    assert from_strips["status"][2] == "failed:no_points"
+    assert from_outlines["status"][2] == "ok"

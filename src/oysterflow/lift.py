@@ -358,14 +358,7 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
     cleaning = cleaning or Cleaning()
     lifting = lifting or Lifting()
     n = len(outlines)
-    out = {
-        "status": np.full(n, "", dtype=object),
-        "n_points": np.zeros(n, dtype=np.int64),
-        "n_nodes": np.zeros(n, dtype=np.int64),
-        "n_jumps": np.zeros(n, dtype=np.int64),
-        "length_3d": np.full(n, np.nan),
-        "geometry": np.full(n, None, dtype=object),
-    }
+    out = _lifted(n)
     index = CellIndex(xyz)
     fit = cleaning if cleaning.method == "surface" else None
     batch = []  # Poisson: shells waiting for one call of the worker
@@ -391,6 +384,64 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
                 report(f"lifted {i + 1} / {n} shells")
         _lift_batch(batch, worker, cleaning, lifting, out)
     return out
+
+
+def lift_clipped(points, n_points, outlines, lines, cleaning: Cleaning,
+                 lifting: Lifting | None = None, whole_outlines: bool = False) -> dict:
+    """Lift every shell of a tile onto points that ``oysterflow clip`` cleaned.
+
+    The second half of :func:`lift_shells`, for the clip-then-lift path:
+    ``clip`` kept each shell's strip (or, with ``whole_outlines``, all the
+    points inside its outline, of which the strip is taken here), cleaned
+    by ``cleaning``; ``surface`` cleaning is the fit at the nodes, done
+    here as :func:`lift_shells` does it.
+
+    Parameters
+    ----------
+    points : sequence of ndarray (m, 3)
+        Each shell's clipped points, m.
+    n_points : ndarray of int
+        Each shell's number of points inside its outline.
+    outlines, lines : sequence of shapely geometries or None
+    cleaning : Cleaning
+        The cleaning ``clip`` applied.
+    lifting : Lifting, optional
+    whole_outlines : bool
+        ``points`` hold whole outlines, not strips.
+
+    Returns
+    -------
+    dict of str -> ndarray
+        The columns of :func:`lift_shells`.
+    """
+    lifting = lifting or Lifting()
+    out = _lifted(len(outlines))
+    out["n_points"][:] = n_points
+    fit = cleaning if cleaning.method == "surface" else None
+    for i, (outline, line, pts) in enumerate(zip(outlines, lines, points, strict=True)):
+        if outline is None or line is None:
+            continue
+        if n_points[i] < lifting.min_points:
+            out["status"][i] = "failed:no_points"
+            continue
+        if whole_outlines:
+            pts = corridor_points(CellIndex(pts), outline, line, lifting.corridor)
+        outliers = (OutlierTest(pts, cleaning.outlier_neighbors, cleaning.outlier_std)
+                    if fit is not None else None)
+        _store(out, i, lift_line(line, pts, lifting, outliers, fit, outline))
+    return out
+
+
+def _lifted(n: int) -> dict:
+    """The empty columns of ``n`` lifted shells (status ``""``: nothing to lift)."""
+    return {
+        "status": np.full(n, "", dtype=object),
+        "n_points": np.zeros(n, dtype=np.int64),
+        "n_nodes": np.zeros(n, dtype=np.int64),
+        "n_jumps": np.zeros(n, dtype=np.int64),
+        "length_3d": np.full(n, np.nan),
+        "geometry": np.full(n, None, dtype=object),
+    }
 
 
 def _store(out, i, lifted):

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 from oysterflow.cli import options
 from oysterflow.lift import Lifting
 from oysterflow.progress import progress
@@ -27,9 +25,8 @@ def add_arguments(parser):
 
 def run(args):
     from oysterflow import geoparquet, tilejob
-    from oysterflow.clean import Cleaning, OutlierTest
-    from oysterflow.clip import CellIndex
-    from oysterflow.lift import corridor_points, lift_line
+    from oysterflow.clean import Cleaning
+    from oysterflow.lift import lift_clipped
 
     lifting = options.settings(args, Lifting)
     _, _, crs, outlines, rows = tilejob.tile_outlines(args.tiles, args.outlines, args.tile,
@@ -39,28 +36,9 @@ def run(args):
     cleaning = Cleaning(**meta.get("cleaning_settings", {"method": meta["cleaning"]}))
     lines2d = tilejob.read_lines(args.centerlines, ids)
     t0 = time.perf_counter()
-    n = len(rows)
-    lifted = {"status": np.full(n, "", dtype=object), "n_points": n_points,
-              "n_nodes": np.zeros(n, dtype=np.int64), "n_jumps": np.zeros(n, dtype=np.int64),
-              "length_3d": np.full(n, np.nan), "geometry": np.full(n, None, dtype=object)}
-    for i, (polygon, line, pts) in enumerate(zip(outlines.polygons[rows], lines2d["geometry"],
-                                                 points, strict=True)):
-        if polygon is None or line is None:
-            continue
-        if n_points[i] < lifting.min_points:
-            lifted["status"][i] = "failed:no_points"
-            continue
-        if meta["corridor"] is None:  # clip kept whole outlines: take the lift's strip
-            pts = corridor_points(CellIndex(pts), polygon, line, lifting.corridor)
-        # surface: clip kept the strip as it is; the lift tests and fits it as `tile` does
-        outliers = (OutlierTest(pts, cleaning.outlier_neighbors, cleaning.outlier_std)
-                    if cleaning.method == "surface" else None)
-        fit = cleaning if cleaning.method == "surface" else None
-        geometry, lifted["n_nodes"][i], lifted["n_jumps"][i], lifted["length_3d"][i] = (
-            lift_line(line, pts, lifting, outliers, fit, polygon))
-        lifted["geometry"][i] = geometry
-        lifted["status"][i] = "ok" if geometry is not None else "failed:too_few_nodes"
+    lifted = lift_clipped(points, n_points, outlines.polygons[rows], lines2d["geometry"],
+                          cleaning, lifting, whole_outlines=meta["corridor"] is None)
     columns, geometry = tilejob.tile_table(args.tile, outlines, rows, lines2d, lifted)
     geoparquet.write(args.output, columns, geometry, crs)
-    progress(f"lift {args.tile}: {int((columns['status'] == 'ok').sum())} / {n} shells lifted "
-             f"in {time.perf_counter() - t0:.1f} s -> {args.output}")
+    progress(f"lift {args.tile}: {int((columns['status'] == 'ok').sum())} / {len(rows)} shells "
+             f"lifted in {time.perf_counter() - t0:.1f} s -> {args.output}")
