@@ -16,6 +16,7 @@ import yaml
 from snakemake.exceptions import WorkflowError
 from snakemake.utils import validate
 
+from oysterflow import figures
 from oysterflow.errors import OysterflowError
 from oysterflow.preflight import unset_optional
 
@@ -44,19 +45,8 @@ DEMO_FILES = {
     "points": f"{DEMO_DIR}/cloud.laz",
     "truth": f"{DEMO_DIR}/truth.parquet",
 }
-# Figures of `oysterflow plots` (oysterflow.cli.plots.FIGURES); the buffer
-# accuracy figure needs the evaluation against reference lines.
-FIGURES = [
-    "size_frequency",
-    "length_2d_3d",
-    "residual_histogram",
-    "residual_vs_area",
-    "azimuth_rose",
-    "reef_map",
-    "qa_gallery",
-    "feret_length",
-    "yaw_rose",
-]
+# Figures of `oysterflow plots`; the evaluation's need reference lines.
+FIGURES = list(figures.FIGURES)
 EVALUATION_TABLES = ["table2", "buffers", "per_shell", "unmatched"]
 
 
@@ -318,7 +308,8 @@ def plot_inputs(wildcards):
 # Each figure's caption, found at parse time relative to this file, wherever
 # the workflow is deployed from (source_path fetches it for a module).
 CAPTIONS = {
-    name: workflow.source_path(f"../report/{name}.rst") for name in FIGURES + ["buffer_accuracy"]
+    name: workflow.source_path(f"../report/{name}.rst")
+    for name in FIGURES + list(figures.EVALUATION_FIGURES)
 }
 
 
@@ -351,7 +342,7 @@ def final_outputs():
 
 
 def figure_names():
-    return FIGURES + (["buffer_accuracy"] if REFERENCE else [])
+    return FIGURES + (list(figures.EVALUATION_FIGURES) if REFERENCE else [])
 
 
 def results_message():

@@ -1,7 +1,7 @@
 """``oysterflow plots shells.parquet --out-dir DIR [--outlines ...] [--tiles ...]
 [--evaluation DIR]``.
 
-Writes the report's figures as PNG (names in :data:`FIGURES`); the buffer
+Writes the report's figures as PNG (names in :data:`oysterflow.figures.FIGURES`); the buffer
 accuracy figure only with ``--evaluation`` (the folder written by
 ``oysterflow evaluate``).
 """
@@ -15,10 +15,7 @@ import numpy as np
 from oysterflow import geoparquet, plots, reef
 from oysterflow.cli import options
 from oysterflow.errors import OysterflowError
-
-FIGURES = ("size_frequency", "length_2d_3d", "residual_histogram", "residual_vs_area",
-           "azimuth_rose", "reef_map", "qa_gallery", "feret_length", "yaw_rose")
-EVALUATION_FIGURES = ("buffer_accuracy",)
+from oysterflow.figures import EVALUATION_FIGURES, FIGURES
 
 
 def add_arguments(parser):
