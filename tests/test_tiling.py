@@ -129,7 +129,7 @@ def test_reprojected_cloud_is_routed_in_the_outlines_crs(scattered, tmp_path):
     # the same place in WGS 84 / UTM 33N; the outlines are in ETRS89 / UTM 33N
     xyz = np.c_[rng.uniform(-0.5, 6.5, (20000, 2)) + [500000, 5300000], rng.uniform(0, 1, 20000)]
     path = write_las(tmp_path / "c.laz", xyz, "EPSG:32633")
-    files, tr = pointcloud.check_cloud([path], "EPSG:25833", crs_mode="transform")
+    files, tr = pointcloud.check_cloud([path], "EPSG:25833", points_crs="transform")
     assert tr[0] is not None
     moved = tr[0](np.concatenate(list(pointcloud.iter_chunks(path))))
     shifted = tiling.tile_index(outlines_of([shapely.affinity.translate(p, 500000, 5300000)

@@ -182,20 +182,20 @@ def _same_horizontal(cloud, target):
     return False
 
 
-def cloud_crs(files, crss, crs_mode: str = "check"):
+def cloud_crs(files, crss, points_crs: str = "check"):
     """The one CRS the files of a cloud declare (None: none declares any).
 
     Raises
     ------
     OysterflowError
         When the files disagree (one declaring none counts as disagreeing),
-        unless ``crs_mode`` is ``ignore``; the message names one file of each CRS.
+        unless ``points_crs`` is ``ignore``; the message names one file of each CRS.
     """
     groups: dict = {}
     for f, crs in zip(files, crss, strict=True):
         key = None if crs is None else crs.to_wkt()
         groups.setdefault(key, (crs, f.path))
-    if len(groups) > 1 and crs_mode != "ignore":
+    if len(groups) > 1 and points_crs != "ignore":
         shown = "; ".join(f"{path}: {'no CRS' if crs is None else crs.name}"
                           for crs, path in list(groups.values())[:4])
         raise OysterflowError(
@@ -205,14 +205,14 @@ def cloud_crs(files, crss, crs_mode: str = "check"):
     return next(iter(groups.values()))[0] if groups else None
 
 
-def check_cloud(paths, outlines_crs=None, crs_mode: str = "check", report=progress):
+def check_cloud(paths, outlines_crs=None, points_crs: str = "check", report=progress):
     """Check every file's header and CRS before any point is decoded.
 
     Parameters
     ----------
     paths : path, glob or list of them
     outlines_crs : pyproj.CRS, str or None
-    crs_mode : {"check", "ignore", "transform"}
+    points_crs : {"check", "ignore", "transform"}
     report : callable
         Told once when the cloud declares no CRS and the outlines' is assumed.
 
@@ -224,11 +224,11 @@ def check_cloud(paths, outlines_crs=None, crs_mode: str = "check", report=progre
     from oysterflow.pointcloud.read import expand_paths
 
     files = [check_file(p) for p in expand_paths(paths)]
-    crs = cloud_crs(files, [read_crs(f) for f in files], crs_mode)
-    if crs is None and outlines_crs is not None and crs_mode != "ignore":
+    crs = cloud_crs(files, [read_crs(f) for f in files], points_crs)
+    if crs is None and outlines_crs is not None and points_crs != "ignore":
         report(f"the point cloud declares no CRS: taken to be the outlines' "
                f"({_name(outlines_crs)})")
-    transform = crs_transform(crs, outlines_crs, crs_mode, files[0].path)
+    transform = crs_transform(crs, outlines_crs, points_crs, files[0].path)
     return files, [transform] * len(files)
 
 

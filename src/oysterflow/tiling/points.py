@@ -9,7 +9,7 @@ import numpy as np
 from oysterflow.tiling.xyz import read_points
 
 
-def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",
+def load_tile_points(points, bounds, outlines_crs=None, points_crs: str = "check",
                      chunk_size: int = 2_000_000, router=None) -> np.ndarray:
     """A tile's points, from a ``.xyz`` tile-points file or from the cloud itself.
 
@@ -23,7 +23,7 @@ def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",
         others streamed and filtered.
     bounds : (xmin, ymin, xmax, ymax)
         The tile's halo bounds in the outlines' CRS, m.
-    outlines_crs, crs_mode
+    outlines_crs, points_crs
         See :func:`oysterflow.pointcloud.crs_transform`.
     router : TileRouter, optional
         A tile's router (:func:`router_of`): only the points of its cells near
@@ -43,8 +43,8 @@ def load_tile_points(points, bounds, outlines_crs=None, crs_mode: str = "check",
     if items and all(str(p).endswith(".cells") for p in items):
         from oysterflow.tiling import store
 
-        return store.read_bounds(items, bounds, outlines_crs, crs_mode, router)
-    files, transforms = pointcloud.check_cloud(items, outlines_crs, crs_mode)
+        return store.read_bounds(items, bounds, outlines_crs, points_crs, router)
+    files, transforms = pointcloud.check_cloud(items, outlines_crs, points_crs)
     xmin, ymin, xmax, ymax = bounds
     parts = []
     for f, transform in zip(files, transforms, strict=True):

@@ -280,7 +280,7 @@ def _cell_count(path, table_at):
     return (offset - table_at) // CELL_TABLE.itemsize
 
 
-def read_bounds(parts, bounds, outlines_crs=None, crs_mode: str = "check",
+def read_bounds(parts, bounds, outlines_crs=None, points_crs: str = "check",
                 router=None) -> np.ndarray:
     """The points of a point store inside plan bounds, as float64 ``(n, 3)``, m.
 
@@ -292,7 +292,7 @@ def read_bounds(parts, bounds, outlines_crs=None, crs_mode: str = "check",
         In the outlines' CRS, m; a point is inside when ``xmin <= x < xmax``
         and ``ymin <= y < ymax``, as for a LAS file
         (:func:`oysterflow.tiling.load_tile_points`).
-    outlines_crs, crs_mode
+    outlines_crs, points_crs
         See :func:`oysterflow.pointcloud.crs_transform`; each part keeps its
         cloud's CRS, and reprojected points are filtered after reprojection.
     router : oysterflow.tiling.TileRouter, optional
@@ -313,7 +313,7 @@ def read_bounds(parts, bounds, outlines_crs=None, crs_mode: str = "check",
         header, table = read_part_table(path)
         crs = header.get("crs")
         if crs not in transforms:  # the parts of one cloud share their CRS
-            transforms[crs] = pointcloud.crs_transform(crs, outlines_crs, crs_mode, path)
+            transforms[crs] = pointcloud.crs_transform(crs, outlines_crs, points_crs, path)
         transform = transforms[crs]
         box = bounds if transform is None else transform.bounds_in_cloud(bounds)
         size = header["cell_size"]
