@@ -101,7 +101,7 @@ def main():
     parser.add_argument("--work-dir", default="/tmp/oysterflow-bench-bed")
     parser.add_argument("--n-shells", type=int, default=60)
     parser.add_argument("--density", type=float, default=150.0)
-    parser.add_argument("--tile-size", type=float, default=tiling.DEFAULT_TILE_SIZE)
+    parser.add_argument("--tile-size", type=float, default=3.0, help="tile side, m")
     parser.add_argument("--accuracy", action="store_true",
                         help="first print the accuracy on a generated tilted bed")
     args = parser.parse_args()

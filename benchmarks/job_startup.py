@@ -30,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 OYSTERFLOW = str(BIN / "oysterflow")
 SNAKEMAKE = str(BIN / "snakemake")
+PARSE_TILE_SIZE = 4.0  # m, tile_size auto on a Stetten cloud (docs/pointcloud.md)
 # What a tile job imports before it does any work (pandas hidden, as the command has it).
 TILE_IMPORTS = ("import oysterflow.cli; oysterflow.cli.hide_unused_imports(); "
                 "import oysterflow.cli.tile, oysterflow.centerline, oysterflow.lift, "
@@ -129,18 +130,20 @@ def parse_time(work: Path, n_outlines: int):
     (reef_dir / "cloud.laz").touch()  # the dry run never reads the cloud
     config = reef_dir / "config.yaml"
     config.write_text(f"outlines: {reef_dir}/outlines.gpkg\npoints: {reef_dir}/cloud.laz\n"
-                      "reference: null\n")
+                      f"reference: null\ntile_size: {PARSE_TILE_SIZE}\n")
     base = [SNAKEMAKE, "-s", ROOT / "Snakefile", "--directory", reef_dir, "--configfile",
             config]
-    # At the default tile size, as the config has it: an index of another size is ignored.
+    # As the config has it (an index of another size is ignored): the auto size of a
+    # Stetten cloud, given, since the cloud here is an empty file.
     subprocess.run([OYSTERFLOW, "tiles", reef_dir / "outlines.gpkg", "-o",
-                    reef_dir / "results" / "tiles.parquet"], check=True, capture_output=True)
+                    reef_dir / "results" / "tiles.parquet", "--tile-size", str(PARSE_TILE_SIZE)],
+                   check=True, capture_output=True)
     n_tiles = pq_rows(reef_dir / "results" / "tiles.parquet")
     rules = wall(base + ["--list-rules"], repeat=3)
     current = wall(base + ["-n"], repeat=3)
     (reef_dir / "outlines.gpkg").touch()  # newer than the index: digests computed at parse
     stale = wall(base + ["-n"], repeat=1)
-    print(f"\n{n_outlines} outlines, {n_tiles} tiles of {tiling.DEFAULT_TILE_SIZE:g} m:")
+    print(f"\n{n_outlines} outlines, {n_tiles} tiles of {PARSE_TILE_SIZE:g} m:")
     print(f"snakemake --list-rules (start-up, config check):  {rules:.2f} s")
     print(f"snakemake -n, tile index current:                 {current:.2f} s "
           f"(+{current - rules:.2f} s over --list-rules, DAG of {n_tiles} tiles included)")

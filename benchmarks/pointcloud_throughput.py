@@ -150,7 +150,7 @@ def main():
     parser.add_argument("--work-dir", default="/tmp/oysterflow-bench-cloud")
     parser.add_argument("--n-shells", type=int, default=125)
     parser.add_argument("--density", type=float, default=150.0)
-    parser.add_argument("--tile-size", type=float, default=tiling.DEFAULT_TILE_SIZE)
+    parser.add_argument("--tile-size", type=float, default=3.0, help="tile side, m")
     parser.add_argument("--rss", action="store_true", help="also measure peak RSS per step")
     parser.add_argument("--cleaning", default=Cleaning().mode,
                         help="cleaning of the chain's tile jobs (default: %(default)s)")

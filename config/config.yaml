@@ -15,7 +15,7 @@ points: demo/cloud.laz            # LAS/LAZ/COPC: a path, a glob ("scans/*.laz")
 points_crs: check                 # check | transform | ignore (cloud CRS vs outline CRS; none declared: the outlines')
 reference: demo/reference.gpkg    # reference central lines, matched by id; null: no evaluation (the demo's: only with the demo's outlines)
 results: results                  # final tables, figures and per-tile intermediates
-tile_size: 3.0                    # m (see docs/pointcloud.md, "Tile size")
+tile_size: auto                   # m, or auto: from the cloud's density (docs/pointcloud.md, "Tile size")
 
 store:                            # the point store, partitioned once (docs/pointcloud.md)
   cell_size: 0.5                  # m, side of its plan cells

@@ -136,7 +136,7 @@ def test_crs_mismatch_is_refused(demo, tmp_path, capsys):
 
     o = read_outlines(d / "outlines.gpkg")
     write_vector(tmp_path / "utm32.gpkg", o.polygons, {"shell_id": o.ids}, crs="EPSG:25832")
-    run_ok("tiles", tmp_path / "utm32.gpkg", "-o", tmp_path / "tiles.parquet")
+    run_ok("tiles", tmp_path / "utm32.gpkg", "-o", tmp_path / "tiles.parquet", "--tile-size", 1.0)
     assert main(["tile-points", str(d / "cloud_1.laz"), "--tiles", str(tmp_path / "tiles.parquet"),
                  "--out-dir", str(tmp_path / "pts")]) == 2
     assert "CRS mismatch" in capsys.readouterr().err

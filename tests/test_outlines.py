@@ -183,7 +183,7 @@ def test_the_command_reads_and_writes_without_pandas(tmp_path):
     path = tmp_path / "o.gpkg"
     outline = synth.shell(center=(500000, 5300000)).outline
     write_vector(path, np.array([outline], dtype=object), {"shell_id": np.array([1])}, crs=CRS)
-    argv = ["oysterflow", "tiles", str(path), "-o", str(tmp_path / "t.parquet")]
+    argv = ["oysterflow", "tiles", str(path), "-o", str(tmp_path / "t.parquet"), "--tile-size", "1"]
     script = ("import sys\n"
               "from oysterflow.cli import entry_point\n"
               f"sys.argv = {argv!r}\n"

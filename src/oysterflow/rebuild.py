@@ -34,25 +34,33 @@ def _hash(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def tile_summary(index_path, outlines_path, tile_size: float, layer=None,
-                 id_field=None) -> dict:
+def tile_summary(index_path, outlines_path, tile_size, layer=None, id_field=None,
+                 points=()) -> dict:
     """Tile -> ``{"digest": ..., "n_outlines": ...}``, sorted by grid position.
 
     Read from the tile index at ``index_path`` when it is at least as new as
-    the outline file and was made at ``tile_size``; else computed from the
-    outlines as :func:`oysterflow.tiling.index_of_file` does. When that finds
-    the index's content unchanged (an outline file saved again as it was),
-    the index's modification time is set to now, so later calls read it.
+    the outline file and was made at ``tile_size`` (for ``"auto"``: from the
+    same density of the cloud files ``points``, by their headers); else
+    computed from the outlines as :func:`oysterflow.tiling.index_of_file`
+    does. When that finds the index's content unchanged (an outline file
+    saved again as it was), the index's modification time is set to now, so
+    later calls read it.
     """
+    if tile_size == "auto":
+        from oysterflow.tiling import points_density
+
+        made_with = ("auto", points_density(points))
+    else:
+        made_with = (float(tile_size), None)
     current = _is_current(index_path, outlines_path)
-    columns = _read_index(index_path, tile_size) if current else None
+    columns = _read_index(index_path, made_with) if current else None
     if columns is None:
         from oysterflow import tiling
 
         tiles, _ = tiling.index_of_file(outlines_path, tile_size, layer=layer,
-                                        id_field=id_field)
+                                        id_field=id_field, points=points)
         columns = {k: tiles[k].tolist() for k in INDEX_COLUMNS}
-        old = _read_index(index_path, tile_size) if os.path.exists(index_path) else None
+        old = _read_index(index_path, made_with) if os.path.exists(index_path) else None
         if old is not None and all(old[k] == columns[k] for k in INDEX_COLUMNS):
             # the outline file was saved again with the same content: later parses
             # read the index instead of the outlines
@@ -67,15 +75,21 @@ def _is_current(index_path, outlines_path) -> bool:
     return os.stat(index_path).st_mtime_ns >= os.stat(outlines_path).st_mtime_ns
 
 
-def _read_index(path, tile_size):
+def _read_index(path, made_with):
+    """The index's columns, or None unless it was made with ``made_with``: ``(size,
+    None)`` for a given size, ``("auto", density)`` for one chosen at that density."""
     import pyarrow.parquet as pq
 
     try:
-        table = pq.read_table(path, columns=[*INDEX_COLUMNS, "tile_size"]).to_pydict()
+        table = pq.read_table(path, columns=[*INDEX_COLUMNS, "tile_size",
+                                             "auto_density"]).to_pydict()
     except (OSError, KeyError, ValueError):
         return None  # not an index of this version: `oysterflow tiles` writes it again
-    if table["tile_size"] and table["tile_size"][0] != tile_size:
-        return None  # made with another tile size
+    if table["tile"]:
+        size, density = table["tile_size"][0], table["auto_density"][0]
+        auto = density is not None and density == density  # NaN: a given size
+        if made_with != (("auto", density) if auto else (size, None)):
+            return None  # made with another tile size, or at another density
     return table
 
 

@@ -228,10 +228,23 @@ def _index():
 
     try:
         return rebuild.tile_summary(
-            TILE_INDEX, OUTLINES, config["tile_size"], config["layer"], config["id_field"]
+            TILE_INDEX,
+            OUTLINES,
+            config["tile_size"],
+            config["layer"],
+            config["id_field"],
+            points=POINTS,
         )
     except OysterflowError as exc:
         raise WorkflowError(f"config key 'outlines': {exc}") from None
+
+
+def tile_size_options(wildcards):
+    """`--tile-size`, and with `auto` the cloud files whose headers give the density."""
+    opts = ["--tile-size", str(config["tile_size"])]
+    if config["tile_size"] == "auto":
+        opts += ["--points", *POINTS]
+    return shlex.join(opts)
 
 
 def tiles_input(wildcards):

@@ -23,7 +23,7 @@ rule tiles:
     output:
         TILE_INDEX,
     params:
-        tile_size=config["tile_size"],
+        tile_size=tile_size_options,
         outline_options=outline_options(),
         content=lambda wildcards: outlines_digest(),
     log:
@@ -35,7 +35,7 @@ rule tiles:
         mem_mb=2000,
         runtime=10,
     shell:
-        "oysterflow tiles {input} -o {output} --tile-size {params.tile_size}"
+        "oysterflow tiles {input} -o {output} {params.tile_size}"
         " {params.outline_options} > {log} 2>&1"
 
 

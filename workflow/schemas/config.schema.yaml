@@ -46,10 +46,12 @@ properties:
     description: folder of the final tables, plots and per-tile intermediates
     default: results
   tile_size:
-    type: number
-    exclusiveMinimum: 0
-    description: side of the square tiles, m (the grid is anchored at multiples of it)
-    default: 3.0
+    oneOf:
+      - type: number
+        exclusiveMinimum: 0
+      - const: auto
+    description: side of the square tiles, m, or auto (the largest whose halo fits a tile job's memory at the cloud's density); the grid is anchored at multiples of it
+    default: auto
   store:
     type: object
     additionalProperties: false

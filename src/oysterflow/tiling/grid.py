@@ -17,6 +17,9 @@ re-run touches only the tiles whose outlines changed.
   exactly the same points whichever tile it is in.
 * Each tile carries a content digest of its outlines (ids, geometry, status,
   attributes, halo); the workflow re-runs a tile only when it changes.
+* The tile side is given, or ``"auto"`` (:func:`auto_tile_size`): the largest
+  multiple of :data:`AUTO_STEP` whose fullest halo, at the density of the
+  densest cloud file, fits a tile job's memory (:data:`TILE_MEMORY`).
 """
 
 from __future__ import annotations
@@ -29,8 +32,11 @@ import shapely
 
 from oysterflow.errors import OysterflowError
 
-DEFAULT_TILE_SIZE = 3.0  # m; a whole-halo tile stays under 2 GB at 150 points/cm²
+DEFAULT_TILE_SIZE = "auto"
 DEFAULT_MARGIN = 0.05
+TILE_MEMORY = 2e9  # bytes a tile job may hold: the tile rule's mem_mb
+BYTES_PER_POINT = 50  # a tile job's peak memory per halo point (docs/pointcloud.md)
+AUTO_STEP = 0.5  # m, auto tile sides are multiples of it (the store's cell size)
 _HALO = ("halo_xmin", "halo_ymin", "halo_xmax", "halo_ymax")
 SNAP = 300  # routing cells per tile side (1 cm at 3 m tiles)
 
@@ -48,18 +54,119 @@ def tile_id(ix, iy) -> str:
 
 
 
-def index_of_file(path, tile_size: float = DEFAULT_TILE_SIZE, origin=(0.0, 0.0),
-                  margin: float = DEFAULT_MARGIN, layer=None, id_field=None):
+def index_of_file(path, tile_size=DEFAULT_TILE_SIZE, origin=(0.0, 0.0),
+                  margin: float = DEFAULT_MARGIN, layer=None, id_field=None, points=()):
     """Read an outline file and tile it; every attribute enters the digests,
-    so a changed field re-runs its tile. Returns ``(tiles, outlines)``."""
+    so a changed field re-runs its tile. ``tile_size`` is a side in m or
+    ``"auto"``, chosen from the headers of the cloud files ``points``
+    (:func:`auto_tile_size`). Returns ``(tiles, outlines)``; ``tiles["auto"]``
+    says how an auto size was chosen (None for a given size)."""
     from oysterflow.outlines import read_outlines
 
     outlines = read_outlines(path, layer=layer, id_field=id_field, keep_fields="all")
-    return tile_index(outlines, tile_size, origin, margin), outlines
+    auto = None
+    if tile_size == "auto":
+        auto = auto_tile_size(points_density(points), largest_outline(outlines), margin)
+        tile_size = auto["tile_size"]
+    tiles = tile_index(outlines, tile_size, origin, margin)
+    tiles["auto_density"] = np.full(len(tiles["tile"]), np.nan if auto is None
+                                    else auto["density"])
+    tiles["auto"] = auto
+    return tiles, outlines
+
+
+def points_density(paths) -> float:
+    """Points per m² of the densest cloud file: its point count over its header's
+    plan extent (the headers only, so the dry run can afford it).
+
+    A file whose extent holds large empty areas reads as sparser than it is
+    where it has points; give such a cloud's ``tile_size`` by hand.
+    """
+    from oysterflow.pointcloud import check_file
+
+    densest = 0.0
+    for path in paths:
+        f = check_file(path)
+        area = (f.maxs[0] - f.mins[0]) * (f.maxs[1] - f.mins[1])
+        if f.point_count and area > 0:
+            densest = max(densest, f.point_count / area)
+    if not densest:
+        raise OysterflowError("tile size auto needs the cloud's density, and no cloud file "
+                              f"of {[str(p) for p in paths]} has points over an extent; "
+                              "give tile_size in m")
+    return densest
+
+
+def largest_outline(outlines) -> float:
+    """The largest side of an outline's bounding box, m (0 without usable outlines)."""
+    usable = [p for p in outlines.polygons if p is not None]
+    if not usable:
+        return 0.0
+    b = shapely.bounds(np.array(usable, dtype=object))
+    return float(np.max(b[:, 2:] - b[:, :2]))
+
+
+def auto_tile_size(density: float, largest: float, margin: float = DEFAULT_MARGIN,
+                   memory: float = TILE_MEMORY, bytes_per_point: float = BYTES_PER_POINT,
+                   step: float = AUTO_STEP) -> dict:
+    """The largest tile side whose fullest halo fits a tile job's memory.
+
+    A tile's halo grows on each side by at most its largest outline plus the
+    margin (:func:`tile_index`), so the side ``s`` must keep
+    ``(s + 2 (largest + margin))² · density · bytes_per_point <= memory``;
+    ``s`` is rounded down to a multiple of ``step``, so that the choice stays
+    put (and no tile re-runs) unless the cloud or the largest outline change
+    it by a whole step. More points per job mean fewer jobs, and a process's
+    start-up becomes a small share of its work.
+
+    Parameters
+    ----------
+    density : float
+        Points per m² (:func:`points_density`).
+    largest : float
+        Largest outline extent, m (:func:`largest_outline`).
+    margin : float
+        The halo's margin beyond the outlines, m.
+    memory, bytes_per_point : float
+        A tile job's memory bound and its peak bytes per halo point.
+    step : float
+        The tile side is a multiple of it, m.
+
+    Returns
+    -------
+    dict
+        ``tile_size`` (m), ``density``, ``halo`` (the fullest halo's side, m),
+        ``memory`` (its bytes) and ``message`` (for the log).
+
+    Examples
+    --------
+    Stetten: 150 points/cm², outlines up to 0.4 m:
+
+    >>> auto_tile_size(1.5e6, 0.4)["tile_size"]
+    4.0
+    """
+    if not density > 0:
+        raise OysterflowError(f"tile size auto needs a positive point density, not {density}")
+    grow = 2 * (largest + margin)
+    halo = float(np.sqrt(memory / (bytes_per_point * density)))
+    size = np.floor((halo - grow) / step + 1e-9) * step
+    if size < step:
+        raise OysterflowError(
+            f"tile size auto: at {density / 1e4:.0f} points/cm² a halo fitting "
+            f"{memory / 1e9:g} GB is {halo:.2f} m wide, and the largest outline "
+            f"({largest:.2f} m) leaves no tile inside it; give tile_size in m")
+    size = float(size)
+    used = (size + grow) ** 2 * density * bytes_per_point
+    message = (f"tile size auto: {size:g} m (densest cloud file {density / 1e4:.1f} points/cm², "
+               f"largest outline {largest:.2f} m: halos up to {size + grow:.2f} m, "
+               f"{used / 1e9:.2f} GB at {bytes_per_point:g} B per point, within "
+               f"{memory / 1e9:g} GB)")
+    return {"tile_size": size, "density": float(density), "halo": size + grow,
+            "memory": used, "message": message}
 
 
 
-def tile_index(outlines, tile_size: float = DEFAULT_TILE_SIZE, origin=(0.0, 0.0),
+def tile_index(outlines, tile_size: float, origin=(0.0, 0.0),
                margin: float = DEFAULT_MARGIN) -> dict:
     """Assign outlines to tiles and compute each tile's halo and digest.
 
@@ -169,7 +276,7 @@ def write_index(path, tiles: dict, crs=None) -> None:
     """Write the tile index as GeoParquet (one row per tile, tile squares as geometry)."""
     from oysterflow import geoparquet
 
-    columns = {k: v for k, v in tiles.items() if k != "assignment"}
+    columns = {k: v for k, v in tiles.items() if k not in ("assignment", "auto")}
     boxes = shapely.box(tiles["xmin"], tiles["ymin"], tiles["xmax"], tiles["ymax"])
     geoparquet.write(path, columns, boxes, crs)
 
