@@ -104,6 +104,19 @@ def test_rayleigh_detects_alignment_and_not_uniformity():
     assert mean == pytest.approx(60, abs=3) and p < 1e-10
 
 
+def test_rayleigh_mean_direction_and_length_agree_with_scipy():
+    from scipy.stats import directional_stats
+
+    rng = np.random.default_rng(4)
+    for angles in (rng.uniform(0, 360, 50), rng.normal(300, 40, 80) % 360, [350.0, 20.0]):
+        theta = np.radians(angles)
+        ds = directional_stats(np.column_stack([np.sin(theta), np.cos(theta)]))
+        mean, r, _ = metrics.rayleigh(angles)
+        assert r == pytest.approx(ds.mean_resultant_length, rel=1e-12)
+        east, north = ds.mean_direction
+        assert mean == pytest.approx(np.degrees(np.arctan2(east, north)) % 360, abs=1e-9)
+
+
 def test_azimuth_and_hinge_of_extracted_central_lines():
     """Generated shells at known bearings, through the 2D central line engine."""
     from oysterflow import centerline

@@ -279,8 +279,6 @@ def rayleigh(angles_deg, axial: bool = False):
     >>> round(mean), p < 0.05
     (20, True)
     """
-    from scipy.stats import directional_stats
-
     theta = np.radians(np.asarray(angles_deg, dtype=float))
     theta = theta[np.isfinite(theta)]
     n = len(theta)
@@ -288,10 +286,11 @@ def rayleigh(angles_deg, axial: bool = False):
         return np.nan, np.nan, np.nan
     if axial:
         theta = 2 * theta
-    # Unit vectors in (east, north): azimuths count clockwise from north.
-    stats = directional_stats(np.column_stack([np.sin(theta), np.cos(theta)]))
-    r = float(stats.mean_resultant_length)
-    mean = np.mod(np.degrees(np.arctan2(*stats.mean_direction)), 360.0)
+    # The mean of the unit vectors in (east, north), azimuths clockwise from north
+    # (as scipy.stats.directional_stats, whose import costs a figure job 1 CPU-s).
+    east, north = np.mean(np.sin(theta)), np.mean(np.cos(theta))
+    r = float(np.hypot(east, north))
+    mean = np.mod(np.degrees(np.arctan2(east, north)), 360.0)
     if axial:
         mean /= 2
     rn = r * n

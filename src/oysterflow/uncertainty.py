@@ -39,7 +39,6 @@ import zlib
 
 import numpy as np
 import shapely
-from scipy.ndimage import gaussian_filter1d
 
 DIGITISING_ERROR = 0.0005  # m: one pixel of the paper's orthophoto
 DRAWS = 4  # perturbed outlines per shell
@@ -121,6 +120,8 @@ class _Outlines:
 def _draws(keys, n, spacing, digitising_error, seed):
     """Each outline's start vertex and its wobble (m, one value per vertex of the
     ring from that start), from a generator seeded by ``seed`` and the outline."""
+    from scipy.ndimage import gaussian_filter1d  # here: the figures import this module too
+
     start = np.empty(len(n), dtype=np.int64)
     noise = []
     for i, (key, size) in enumerate(zip(keys, n, strict=True)):
