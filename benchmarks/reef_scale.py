@@ -158,11 +158,12 @@ def children_cpu() -> float:
 
 class JobSampler(threading.Thread):
     """Samples every ``oysterflow`` process under this one: each command's first and
-    last time seen and its largest RSS."""
+    last time seen, its largest RSS and the CPU time of each of its processes (as last
+    seen, at most one interval before it ended)."""
 
     def __init__(self, interval: float = 0.05):
         super().__init__(daemon=True)
-        self.interval, self.stop, self.seen = interval, threading.Event(), {}
+        self.interval, self.stop, self.seen, self.cpu = interval, threading.Event(), {}, {}
 
     def run(self):
         import psutil
@@ -174,6 +175,7 @@ class JobSampler(threading.Thread):
                 try:
                     cmd = p.cmdline()
                     rss = p.memory_info().rss
+                    times = p.cpu_times()
                 except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
                     continue
                 names = [Path(c).name for c in cmd[:2]]
@@ -183,7 +185,27 @@ class JobSampler(threading.Thread):
                 first, last, peak, pids = self.seen.get(command, (now, now, 0, set()))
                 pids.add(p.pid)
                 self.seen[command] = (first, now, max(peak, rss), pids)
+                self.cpu[p.pid] = (command, times.user + times.system)
             time.sleep(self.interval)
+
+    def command_cpu(self, command: str) -> float:
+        """CPU time of a command's processes, s (all threads)."""
+        return sum(cpu for name, cpu in self.cpu.values() if name == command)
+
+
+def tile_startup_cpu(repeat: int = 3) -> float:
+    """CPU time of a tile job's start-up: the interpreter and the imports of
+    ``oysterflow tile`` (benchmarks/job_startup.py), median of ``repeat`` runs."""
+    imports = ("import oysterflow.cli; oysterflow.cli.hide_unused_imports(); "
+               "import oysterflow.cli.tile, oysterflow.centerline, oysterflow.lift, "
+               "oysterflow.clean, oysterflow.tiling.store, oysterflow.outlines, "
+               "oysterflow.orientation, oysterflow.geoparquet, pyogrio, scipy.spatial")
+    cpu = []
+    for _ in range(repeat):
+        c0 = children_cpu()
+        subprocess.run([str(PYTHON), "-c", imports], check=True)
+        cpu.append(children_cpu() - c0)
+    return float(np.median(cpu))
 
 
 def run_workflow(workdir: Path, config: Path):
@@ -238,7 +260,38 @@ def du(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file()) if path.exists() else 0
 
 
-def bench(name: str, n_shells: int, area: float, density: float, work: Path):
+def shell_lengths(path: Path) -> dict:
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(path, columns=["shell_id", "status", "length_2d", "length_3d"])
+    return {k: t.column(k).to_numpy(zero_copy_only=False) for k in t.column_names}
+
+
+def compare_lengths(a: dict, b: dict) -> str:
+    """How two shells tables of the same outlines differ: status and lengths."""
+    order_a, order_b = np.argsort(a["shell_id"]), np.argsort(b["shell_id"])
+    if not np.array_equal(a["shell_id"][order_a], b["shell_id"][order_b]):
+        return "different shells"
+    out = [f"{len(order_a)} shells, status equal: "
+           f"{np.array_equal(a['status'][order_a], b['status'][order_b])}"]
+    for k in ("length_2d", "length_3d"):
+        d = np.abs(a[k][order_a] - b[k][order_b])
+        out.append(f"{k} differs by at most {np.nanmax(d, initial=0) * 1e3:.4f} mm")
+    return ", ".join(out)
+
+
+def tile_phase(sampler, startup: float) -> str:
+    """The tile jobs' number and CPU, and the share of it their start-up takes."""
+    jobs = len(sampler.seen.get("tile", (0, 0, 0, ()))[3])
+    cpu = sampler.command_cpu("tile")
+    if not cpu:
+        return "  tile phase: no tile job seen"
+    return (f"  tile phase: {jobs} jobs, {cpu:.1f} CPU-s ({cpu / jobs:.1f} per job); start-up "
+            f"{startup:.2f} CPU-s a job, {100 * jobs * startup / cpu:.0f}% of the tile phase")
+
+
+def bench(name: str, n_shells: int, area: float, density: float, work: Path,
+          tile_size="auto", compare=()):
     print(f"\n== {name}: {n_shells} shells on {area:.1f} m², {density:g} points/cm²", flush=True)
     reef_dir = work / f"reef-{name}"
     paths = make_reef(reef_dir, n_shells, area, density)
@@ -255,7 +308,7 @@ def bench(name: str, n_shells: int, area: float, density: float, work: Path):
     shutil.copy(reef_dir / "outlines.gpkg", run_dir / "outlines.gpkg")
     config = run_dir / "config.yaml"
     config.write_text(f"outlines: outlines.gpkg\npoints: [{', '.join(map(str, paths))}]\n"
-                      "reference: null\ndemo:\n  dir: unused\n")
+                      f"reference: null\ntile_size: {tile_size}\ndemo:\n  dir: unused\n")
     children_before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     cpu0 = children_cpu()
     wall, log, sampler = run_workflow(run_dir, config)
@@ -274,8 +327,18 @@ def bench(name: str, n_shells: int, area: float, density: float, work: Path):
                                                     key=lambda kv: kv[1][0]):
         print(f"    {command:<12} {len(pids):>4} jobs  {last - first:7.1f} s  "
               f"{rss / 1e9:5.2f} GB")
+    startup = tile_startup_cpu()
+    print(tile_phase(sampler, startup))
+    print("  CPU per command: " + ", ".join(
+        f"{c} {sampler.command_cpu(c):.1f}" for c in sorted(sampler.seen)) + " CPU-s")
     print(f"  largest peak RSS of any job (getrusage): {max(peak, children_before) / 1e6:.2f} GB")
     results = run_dir / "results"
+    import pyarrow.parquet as pq
+
+    index = pq.read_table(results / "tiles.parquet", columns=["tile_size", "n_outlines"])
+    print(f"  tile_size {tile_size}: {index.num_rows} tiles of "
+          f"{index.column('tile_size')[0].as_py():g} m, "
+          f"{np.mean(index.column('n_outlines').to_numpy()):.0f} outlines each on average")
     store, tiles = du(results / "store"), du(results / "tiles")
     print(f"  intermediates: store {store / 1e9:.2f} GB + tile tables {tiles / 1e6:.1f} MB = "
           f"{(store + tiles) / laz:.2f}x the input LAZ")
@@ -289,10 +352,35 @@ def bench(name: str, n_shells: int, area: float, density: float, work: Path):
           f"{100 * rebuild / wall:.1f}% of the full run ({rebuild_cpu:.1f} CPU-s = "
           f"{100 * rebuild_cpu / cpu:.1f}% of its CPU); jobs {jobs}; "
           f"jobs reading the raw cloud: {raw or 'none'}")
+    print(tile_phase(sampler2, startup).replace("tile phase", "rebuild's tile phase"))
+    print("  CPU per command: " + ", ".join(
+        f"{c} {sampler2.command_cpu(c):.1f}" for c in sorted(sampler2.seen)) + " CPU-s")
     for command, (first, last, rss, pids) in sorted(sampler2.seen.items(),
                                                     key=lambda kv: kv[1][0]):
         print(f"    {command:<12} {len(pids):>4} jobs  {last - first:7.1f} s  "
               f"{rss / 1e9:5.2f} GB")
+    lengths = shell_lengths(results / "shells.parquet")
+    for size in compare:
+        # the same store, another tile size: every tile runs again, then one more rebuild
+        other = run_dir / f"config-{size}.yaml"
+        other.write_text(config.read_text().replace(f"tile_size: {tile_size}\n",
+                                                    f"tile_size: {size}\n"))
+        shutil.rmtree(results / "tiles")
+        (results / "tiles.parquet").unlink()
+        cpu0 = children_cpu()
+        again, _, sampler3 = run_workflow(run_dir, other)
+        n_tiles = pq.read_metadata(results / "tiles.parquet").num_rows
+        print(f"  tile_size {size} on the same store: {n_tiles} tiles, all tiles and what "
+              f"follows {again:.1f} s, {children_cpu() - cpu0:.1f} CPU-s")
+        print(tile_phase(sampler3, startup))
+        print(f"  per-shell results against tile_size {tile_size}: "
+              f"{compare_lengths(lengths, shell_lengths(results / 'shells.parquet'))}")
+        append_outlines(run_dir / "outlines.gpkg")
+        cpu0 = children_cpu()
+        again, _, sampler4 = run_workflow(run_dir, other)
+        print(f"  its rebuild after appending 10 more outlines: {again:.1f} s, "
+              f"{children_cpu() - cpu0:.1f} CPU-s")
+        print(tile_phase(sampler4, startup).replace("tile phase", "rebuild's tile phase"))
     return {"points": n_points, "decode": decode, "wall": wall, "rebuild": rebuild,
             "cpu": cpu, "decode_cpu": decode_cpu}
 
@@ -306,16 +394,22 @@ def main():
                         "(about 300 M points)")
     parser.add_argument("--work-dir", type=Path, default=Path("/tmp/oysterflow-reef-scale"))
     parser.add_argument("--keep", action="store_true", help="keep the run folders")
+    parser.add_argument("--tile-size", default="auto",
+                        help="config key tile_size of the runs (default: %(default)s)")
+    parser.add_argument("--compare-tile-size", nargs="*", default=[],
+                        help="after the rebuild, run every tile again at these tile sizes "
+                        "on the same store, and a rebuild after each")
     args = parser.parse_args()
     runs = {}
     for scale in args.scales:
         name = f"1-{scale}"
         runs[name] = bench(name, round(REEF_SHELLS / scale), REEF_AREA / scale, DENSITY,
-                           args.work_dir)
+                           args.work_dir, args.tile_size, args.compare_tile_size)
         if not args.keep:
             shutil.rmtree(args.work_dir / f"run-{name}", ignore_errors=True)
     if args.sparse:
-        runs["sparse"] = bench("sparse", 1000, 500.0, 60.0, args.work_dir)
+        runs["sparse"] = bench("sparse", 1000, 500.0, 60.0, args.work_dir, args.tile_size,
+                               args.compare_tile_size)
     if len(runs) > 1:
         print("\nper point (full run / points):")
         base = next(iter(runs.values()))

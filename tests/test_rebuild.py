@@ -63,7 +63,7 @@ def test_auto_tile_size_is_the_largest_whose_fullest_halo_fits_the_memory():
         auto = tiling.auto_tile_size(density, largest, margin=0.05)
         size, grow = auto["tile_size"], 2 * (largest + 0.05)
 
-        def held(s):
+        def held(s, grow=grow, density=density):
             return (s + grow) ** 2 * density * tiling.BYTES_PER_POINT
 
         assert size % tiling.AUTO_STEP == 0

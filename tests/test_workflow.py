@@ -277,6 +277,27 @@ def test_own_data_dry_run_knows_every_tile_before_any_job(clean_run, tmp_path):
 
 
 @pytest.mark.slow
+def test_auto_tile_size_is_chosen_logged_and_kept_by_the_index(clean_run, tmp_path):
+    from oysterflow import tiling
+
+    workdir = tmp_path / "auto"
+    shutil.copytree(clean_run, workdir, symlinks=True)
+    snakemake(workdir, "--cores", "1", "--config", "tile_size=auto", "--",
+              "results/tiles.parquet")
+    _, outlines = tiling.index_of_file(workdir / "demo" / "outlines.gpkg", 1.0)
+    expected = tiling.auto_tile_size(tiling.points_density([workdir / "demo" / "cloud.laz"]),
+                                     tiling.largest_outline(outlines))
+    assert expected["message"] in (workdir / "logs" / "tiles.log").read_text()
+    index = pq.read_table(workdir / "results" / "tiles.parquet").to_pydict()
+    assert set(index["tile_size"]) == {expected["tile_size"]} != {1.0}
+    # the parse reads that index: its tiles are the ones to run, and only they
+    counts = job_counts(snakemake(workdir, "-n", "--config", "tile_size=auto").stdout)
+    assert counts["tile"] == len(index["tile"]) < pq.read_metadata(
+        clean_run / "results" / "tiles.parquet").num_rows
+    assert "tiles" not in counts and "partition" not in counts
+
+
+@pytest.mark.slow
 def test_lint_is_clean():
     proc = snakemake(ROOT, "--lint", config=None, check=False, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
