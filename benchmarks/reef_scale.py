@@ -263,7 +263,8 @@ def du(path: Path) -> int:
 def shell_lengths(path: Path) -> dict:
     import pyarrow.parquet as pq
 
-    t = pq.read_table(path, columns=["shell_id", "status", "length_2d", "length_3d"])
+    t = pq.read_table(path, columns=["shell_id", "status", "length_2d", "length_3d",
+                                     "bed_dip", "roll_to_bed"])
     return {k: t.column(k).to_numpy(zero_copy_only=False) for k in t.column_names}
 
 
@@ -277,6 +278,10 @@ def compare_lengths(a: dict, b: dict) -> str:
     for k in ("length_2d", "length_3d"):
         d = np.abs(a[k][order_a] - b[k][order_b])
         out.append(f"{k} differs by at most {np.nanmax(d, initial=0) * 1e3:.4f} mm")
+    for k in ("bed_dip", "roll_to_bed"):  # orientation.thin samples each tile's own points
+        d = np.abs(a[k][order_a] - b[k][order_b])
+        out.append(f"{k} by at most {np.nanmax(d, initial=0):.3f}° ({np.sum(d > 0.1)} "
+                   "shells over 0.1°)")
     return ", ".join(out)
 
 
