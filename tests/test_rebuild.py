@@ -123,3 +123,14 @@ def test_auto_tile_size_follows_the_densest_file_and_the_index_keeps_it(tmp_path
     # auto without the cloud: a clear error
     assert main(["tiles", str(outlines), "-o", str(index)]) == 2
     assert "--tile-size auto needs --points" in capsys.readouterr().err
+
+
+def test_auto_tile_size_without_a_usable_density_is_a_clear_error(tmp_path):
+    import pytest
+    from _points_helpers import write_las
+
+    from oysterflow.errors import OysterflowError
+
+    one = write_las(tmp_path / "one.las", np.array([[500000.0, 5300000.0, 180.0]]))
+    with pytest.raises(OysterflowError, match="give tile_size in m"):
+        tiling.points_density([one])
