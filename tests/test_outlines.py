@@ -193,3 +193,42 @@ def test_the_command_reads_and_writes_without_pandas(tmp_path):
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
     assert proc.stdout.split() == ["0", "[]"], proc.stderr
     assert pq.read_metadata(tmp_path / "t.parquet").num_rows == 1
+
+
+def test_the_command_table_does_not_depend_on_threads_or_batches(hostile, tmp_path):
+    from oysterflow.centerline import Params, centerlines
+    from oysterflow.cli.centerlines import centerline_table
+    from oysterflow.outlines import read_outline_features
+
+    shells = synth.reef(40, seed=4)
+    hostile_ones = read_outlines(hostile)
+    geoms = np.r_[shells["outline"], hostile_ones.polygons[:1],
+                  [shapely.Polygon([(0, 0), (1, 1), (1, 0), (0, 1)]), None]]
+    path = tmp_path / "mixed.gpkg"
+    write_vector(path, geoms, {"shell_id": np.arange(len(geoms)),
+                               "level": np.arange(len(geoms)) % 3}, crs=CRS)
+    features = read_outline_features(path, keep_fields=["level"])
+    assert features["wkb"]  # parsed in the batches
+    one, lines = centerline_table(features, Params(), threads=1)
+    # read and measured at once, as before the batches parsed their own features
+    o = read_outlines(path, keep_fields=["level"])
+    ref = centerlines(np.where(o.ok, o.polygons, None))
+    assert list(one["status"][:40]) == ["ok"] * 40
+    assert list(one["status"][-2:]) == ["failed:self_intersection", "failed:empty_geometry"]
+    assert np.array_equal(one["length_2d"], ref["length_2d"], equal_nan=True)
+    assert np.array_equal(one["level"], np.arange(len(geoms)) % 3)
+    # batches of 7 give the rows of one batch, to rounding (a path's padding
+    # depends on its batch), and the same rows on any number of threads
+    small, small_lines = centerline_table(features, Params(), threads=1, batch_size=7)
+    for key in one:
+        if one[key].dtype.kind == "f":
+            assert np.allclose(small[key], one[key], rtol=1e-12, atol=0, equal_nan=True), key
+        else:
+            assert np.array_equal(small[key], one[key]), key
+    for threads in (2, 3):
+        other, other_lines = centerline_table(features, Params(), threads=threads, batch_size=7)
+        assert other.keys() == one.keys()
+        for key in one:
+            assert np.array_equal(other[key], small[key], equal_nan=one[key].dtype.kind == "f"), key
+        assert all(a is b is None or shapely.equals_exact(a, b, 0)
+                   for a, b in zip(other_lines, small_lines, strict=True))

@@ -112,34 +112,72 @@ def read_outlines(path, layer=None, id_field: str | None = None, keep_fields=(),
     -------
     Outlines
     """
-    features = read_features(path, layer, id_field, keep_fields, bbox=bbox)
-    _check_polygonal_layer(features["meta"], features["geometry"], path)
-    polygons, status, flags = validate(features["geometry"])
+    features = read_outline_features(path, layer, id_field, keep_fields, bbox=bbox)
+    return validated(features, slice(None))
+
+
+def read_outline_features(path, layer=None, id_field: str | None = None, keep_fields=(),
+                          bbox=None) -> dict:
+    """The features of an outline file, checked at the layer level (ids, fields,
+    CRS, a polygon layer) but not yet parsed nor validated: ``geometry`` holds
+    WKB where the layer declares polygons. :func:`validated` turns any range of
+    them into :class:`Outlines`, so that reading can share the threads of the
+    work that follows (shapely's WKB parser holds the GIL, its validity test
+    does not).
+
+    Parameters and errors are those of :func:`read_outlines`.
+
+    Returns
+    -------
+    dict
+        As :func:`read_features`, and ``wkb`` (bool): whether ``geometry``
+        still holds WKB.
+    """
+    features = read_features(path, layer, id_field, keep_fields, bbox=bbox, parse=False)
+    if features["wkb"] and "polygon" not in (features["meta"].get("geometry_type") or "").lower():
+        features["geometry"], features["wkb"] = shapely.from_wkb(features["geometry"]), False
+    if not features["wkb"]:
+        _check_polygonal_layer(features["meta"], features["geometry"], path)
+    return features
+
+
+def validated(features, rows) -> Outlines:
+    """The :class:`Outlines` of ``features`` (:func:`read_outline_features`) at
+    ``rows`` (an index or slice): parsed and validated (:func:`validate`) feature
+    by feature, so that any split into ranges gives the same outlines."""
+    geometry = features["geometry"][rows]
+    polygons, status, flags = validate(shapely.from_wkb(geometry) if features["wkb"]
+                                       else geometry)
     return Outlines(
-        ids=features["ids"],
+        ids=features["ids"][rows],
         polygons=polygons,
         status=status,
         flags=flags,
-        attributes=features["attributes"],
+        attributes={k: v[rows] for k, v in features["attributes"].items()},
         crs=features["crs"],
         id_field=features["id_field"],
     )
 
 
-def read_features(path, layer=None, id_field=None, keep_fields=(), what="outlines", bbox=None):
+def read_features(path, layer=None, id_field=None, keep_fields=(), what="outlines", bbox=None,
+                  parse=True):
     """Read the features of a vector file with their ids, checked for
     uniqueness, the fields asked for and the (metric) CRS.
 
     Returns
     -------
     dict
-        ``ids``, ``id_field``, ``geometry`` (shapely array), ``attributes``,
-        ``crs`` and ``meta`` (pyogrio's layer description).
+        ``ids``, ``id_field``, ``geometry`` (shapely array; with
+        ``parse=False``, WKB where the file is read by GDAL), ``wkb``
+        (whether it is WKB), ``attributes``, ``crs`` and ``meta`` (pyogrio's
+        layer description).
     """
     path = Path(path)
     if not path.exists():
         raise OysterflowError(f"{what} file not found: {path}")
-    meta, fids, geometry, field_data = _read_features(path, layer, what, bbox)
+    meta, fids, geometry, field_data, wkb = _read_features(path, layer, what, bbox)
+    if wkb and parse:
+        geometry, wkb = shapely.from_wkb(geometry), False
     fields = list(meta["fields"])
     values = dict(zip(fields, field_data, strict=True))
     ids, id_name = _ids(values, fids, meta, id_field, path)
@@ -153,6 +191,7 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
         "ids": ids,
         "id_field": id_name,
         "geometry": geometry,
+        "wkb": wkb,
         "attributes": {f: np.asarray(values[f]) for f in keep_fields},
         "crs": check_crs(meta["crs"], what),
         "meta": meta,
@@ -160,8 +199,8 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
 
 
 def _read_features(path, layer, what, bbox=None):
-    """(meta, fids, geometry, field_data), as pyogrio.raw.read returns them but
-    with the geometry parsed.
+    """(meta, fids, geometry, field_data, wkb), as pyogrio.raw.read returns
+    them (geometry as WKB, ``wkb`` True), or GeoParquet's, parsed.
 
     GeoParquet is read with pyarrow: GDAL builds without the Parquet driver
     (such as pyogrio's wheels) are common.
@@ -176,7 +215,7 @@ def _read_features(path, layer, what, bbox=None):
         if bbox is not None:
             near = shapely.intersects(shapely.envelope(geometry), shapely.box(*bbox))
             geometry, columns = geometry[near], [c[near] for c in columns]
-        return meta, None, geometry, columns
+        return meta, None, geometry, columns, False
     import pyogrio
     try:
         meta, fids, wkb, field_data = pyogrio.raw.read(
@@ -185,7 +224,7 @@ def _read_features(path, layer, what, bbox=None):
         raise OysterflowError(f"cannot read layer {layer!r} of {path}: {exc}") from None
     except pyogrio.errors.DataSourceError as exc:
         raise OysterflowError(f"cannot read {what} from {path}: {exc}") from None
-    return meta, fids, shapely.from_wkb(wkb), field_data
+    return meta, fids, wkb, field_data, True
 
 
 def _ids(values, fids, meta, id_field, path):

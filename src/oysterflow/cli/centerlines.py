@@ -50,29 +50,55 @@ def centerline_params(args):
         raise OysterflowError(str(exc)) from None
 
 
-def centerline_table(outlines, params, progress=None, threads=1):
-    """The 2D central line table of validated outlines, one row per outline."""
+def centerline_table(features, params, progress=None, threads=1, batch_size=1000):
+    """The 2D central line table of outline features, one row per feature.
+
+    ``features`` come from :func:`oysterflow.outlines.read_outline_features`.
+    Each batch of ``batch_size`` features is parsed, validated and measured on
+    one of ``threads`` threads, so that no step but GDAL's read runs alone;
+    the batches are cut the same way for any thread count, and each feature's
+    row depends on that feature only.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     import numpy as np
 
     from oysterflow.centerline import centerlines
+    from oysterflow.outlines import validated
 
-    result = centerlines(np.where(outlines.ok, outlines.polygons, None), params,
-                         progress=progress, threads=threads)
-    status = np.where(outlines.ok, result.pop("status"), outlines.status)
-    geometry = result.pop("geometry")
-    flags = np.array([",".join(filter(None, (f, "line_corrected" if c else "")))
-                      for f, c in zip(outlines.flags, result["line_corrected"], strict=True)],
-                     dtype=object)
-    columns = {"shell_id": outlines.ids, "status": status, "flags": flags}
-    columns.update(result)
-    columns.update(outlines.attributes)
-    return columns, geometry
+    n = len(features["ids"])
+    batches = [slice(start, start + batch_size) for start in range(0, n, batch_size)]
+
+    def measure(rows):
+        outlines = validated(features, rows)
+        result = centerlines(np.where(outlines.ok, outlines.polygons, None), params,
+                             batch_size=batch_size)
+        status = np.where(outlines.ok, result.pop("status"), outlines.status)
+        geometry = result.pop("geometry")
+        flags = np.array([",".join(filter(None, (f, "line_corrected" if c else "")))
+                          for f, c in zip(outlines.flags, result["line_corrected"], strict=True)],
+                         dtype=object)
+        columns = {"shell_id": outlines.ids, "status": status, "flags": flags}
+        columns.update(result)
+        columns.update(outlines.attributes)
+        return columns, geometry
+
+    parts, done = [], 0
+    with ThreadPoolExecutor(max(1, min(threads, len(batches)))) as pool:
+        for columns, geometry in (pool.map if threads > 1 else map)(measure, batches
+                                                                   or [slice(0, 0)]):
+            parts.append((columns, geometry))
+            done += len(geometry)
+            if progress is not None:
+                progress(done, n)
+    columns = {key: np.concatenate([c[key] for c, _ in parts]) for key in parts[0][0]}
+    return columns, np.concatenate([g for _, g in parts])
 
 
 def run(args):
     from oysterflow import geoparquet
     from oysterflow.errors import OysterflowError
-    from oysterflow.outlines import read_outlines
+    from oysterflow.outlines import read_outline_features
     from oysterflow.tiling import available_cpus
 
     started = time.perf_counter()
@@ -80,19 +106,20 @@ def run(args):
     if args.threads is not None and args.threads < 1:
         raise OysterflowError("--threads must be at least 1")
     threads = args.threads or available_cpus()
-    outlines = read_outlines(args.outlines, layer=args.layer, id_field=args.id_field,
-                             keep_fields=args.keep)
-    if outlines.crs is None and not args.quiet:
+    features = read_outline_features(args.outlines, layer=args.layer, id_field=args.id_field,
+                                     keep_fields=args.keep)
+    n = len(features["ids"])
+    if features["crs"] is None and not args.quiet:
         print(f"centerlines: warning: {args.outlines} has no CRS; coordinates are taken as metres",
               file=sys.stderr)
     progress = None
-    if not args.quiet and len(outlines) > 5000:
+    if not args.quiet and n > 5000:
         def progress(done, total):
             print(f"centerlines: {done}/{total} shells", file=sys.stderr)
-    columns, geometry = centerline_table(outlines, params, progress, threads)
-    geoparquet.write(args.output, columns, geometry, crs=outlines.crs)
+    columns, geometry = centerline_table(features, params, progress, threads)
+    geoparquet.write(args.output, columns, geometry, crs=features["crs"])
     if not args.quiet:
         n_ok = int((columns["status"] == "ok").sum())
-        print(f"centerlines: {n_ok}/{len(outlines)} shells ok, "
+        print(f"centerlines: {n_ok}/{n} shells ok, "
               f"{time.perf_counter() - started:.2f} s -> {args.output}", file=sys.stderr)
     return 0
