@@ -6,6 +6,11 @@ Prints, in one run on the same generated outlines:
 - the wall time of ``oysterflow centerlines`` from a GeoPackage to GeoParquet for
   the Stetten count of 10,284 outlines, start-up included, on one thread and on
   ``--threads`` threads (runs alternated, best of ``--repeat``), and the ratio;
+- how many cores the machine lent the run: the speed-up of a GIL-free task
+  (numpy's sort) on two threads against one, measured between the command's
+  runs, and the load average before and after: on a shared machine the
+  thread ratio means nothing unless that speed-up is near 2;
+- the targets' figures last, one line each (``TARGET ...``);
 - where pygeoops is installed (``pip install .[bench]``), ms per shell of
   ``pygeoops.centerline(extend=True, simplifytolerance=0)`` in process on a
   sample of the same shells, timed between the command's runs (best of
@@ -60,6 +65,24 @@ def outlines(n, seed=0, mix="reef"):
     ], dtype=object)
 
 
+def spare_cores(seconds=0.3):
+    """Speed-up of numpy's sort (GIL-free) on two threads against one: about 2
+    where the machine has a core to spare for the second thread, 1 where not."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    a = np.random.default_rng(0).random(400_000)
+    n = max(1, int(seconds / max(timed(lambda: np.sort(a)), 1e-4) / 2))
+
+    def work(_):
+        for _ in range(n):
+            np.sort(a)
+
+    one = timed(lambda: work(0) or work(0))
+    with ThreadPoolExecutor(2) as pool:
+        two = timed(lambda: list(pool.map(work, range(2))))
+    return one / two
+
+
 def timed(fn):
     start = time.perf_counter()
     fn()
@@ -89,7 +112,8 @@ def main():
         pygeoops = None
     sample = shells[: args.sample]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-    walls, theirs = {1: [], args.threads: []}, []
+    walls, theirs, spare = {1: [], args.threads: []}, [], []
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         gpkg = Path(tmp) / "outlines.gpkg"
         write_vector(gpkg, shells, {"shell_id": np.arange(1, len(shells) + 1)}, crs="EPSG:25833")
@@ -100,29 +124,38 @@ def main():
                        str(Path(tmp) / "lines.parquet"), "-q", "--threads", str(threads)]
                 walls[threads].append(timed(lambda c=cmd: subprocess.run(
                     c, check=True, env=env, capture_output=True)))
+            spare.append(spare_cores())
             if pygeoops is not None:
                 theirs.append(timed(lambda: [pygeoops.centerline(
                     s, extend=True, simplifytolerance=0) for s in sample]) / len(sample))
+    load_after = os.getloadavg()
     best = {k: min(v) for k, v in walls.items()}
     for threads, wall in best.items():
         print(f"oysterflow centerlines --threads {threads}, GeoPackage -> GeoParquet: "
               f"{wall:.2f} s wall, {wall / len(shells) * 1e3:.3f} ms per shell, start-up, "
               f"reading and writing included (runs: "
               + ", ".join(f"{w:.2f}" for w in walls[threads]) + ")")
-    print(f"threads: --threads {args.threads} is {best[1] / best[args.threads]:.2f}x faster "
-          "than --threads 1")
-
+    # runs were alternated: each pair saw about the same machine
+    pairs = [a / b for a, b in zip(walls[1], walls[args.threads], strict=True)]
+    print(f"machine: load average {load_before[0]:.1f} before, {load_after[0]:.1f} after; "
+          "a GIL-free task ran " + ", ".join(f"{x:.2f}" for x in spare)
+          + "x faster on 2 threads than on 1 (2: a core to spare, 1: none)")
+    lines = [f"TARGET threads: --threads {args.threads} is {best[1] / best[args.threads]:.2f}x "
+             f"faster than --threads 1, best against best (run by run: "
+             + ", ".join(f"{x:.2f}" for x in pairs) + "; target >= 1.6)"]
     if pygeoops is None:
-        print("pygeoops not installed (pip install '.[bench]'): no ratio")
-        return
-    print(f"pygeoops.centerline(extend=True, simplifytolerance=0): {min(theirs) * 1e3:.2f} ms per "
-          f"shell in process ({len(sample)} shells; runs: "
-          + ", ".join(f"{t * 1e3:.2f}" for t in theirs) + ")")
-    theirs = min(theirs)
-    for threads, wall in best.items():
-        print(f"ratio: pygeoops in process / the whole command on {threads} thread(s): "
-              f"{theirs / (wall / len(shells)):.0f}x")
-    print(f"ratio: pygeoops / oysterflow in process: {theirs / ours:.0f}x")
+        lines.append("pygeoops not installed (pip install '.[bench]'): no ratio")
+    else:
+        print(f"pygeoops.centerline(extend=True, simplifytolerance=0): {min(theirs) * 1e3:.2f} ms "
+              f"per shell in process ({len(sample)} shells; runs: "
+              + ", ".join(f"{t * 1e3:.2f}" for t in theirs) + ")")
+        print(f"ratio: pygeoops / oysterflow in process: {min(theirs) / ours:.0f}x")
+        target = 200 if args.mix == "reef" else 40
+        for threads, wall in best.items():
+            lines.append(f"TARGET pygeoops: pygeoops in process / the whole command on "
+                         f"{threads} thread(s): {min(theirs) / (wall / len(shells)):.0f}x "
+                         f"(target >= {target}x on the {args.mix} mix)")
+    print("\n".join(lines))
 
 
 if __name__ == "__main__":
