@@ -83,6 +83,11 @@ def spare_cores(seconds=0.3):
     return one / two
 
 
+def cmd_of(gpkg, tmp, threads):
+    return [sys.executable, "-m", "oysterflow", "centerlines", str(gpkg), "-o",
+            str(tmp / "lines.parquet"), "-q", "--threads", str(threads)]
+
+
 def timed(fn):
     start = time.perf_counter()
     fn()
@@ -112,16 +117,20 @@ def main():
         pygeoops = None
     sample = shells[: args.sample]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     walls, theirs, spare = {1: [], args.threads: []}, [], []
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         gpkg = Path(tmp) / "outlines.gpkg"
         write_vector(gpkg, shells, {"shell_id": np.arange(1, len(shells) + 1)}, crs="EPSG:25833")
+        # an installed package has its bytecode compiled: so does the first,
+        # untimed, run here (where the environment keeps no bytecode)
+        env["PYTHONPYCACHEPREFIX"] = str(Path(tmp) / "pycache")
+        subprocess.run(cmd_of(gpkg, Path(tmp), 1), check=True, env=env, capture_output=True)
         for _ in range(args.repeat):
             # alternated, pygeoops too: the machine's speed drifts
             for threads in walls:
-                cmd = [sys.executable, "-m", "oysterflow", "centerlines", str(gpkg), "-o",
-                       str(Path(tmp) / "lines.parquet"), "-q", "--threads", str(threads)]
+                cmd = cmd_of(gpkg, Path(tmp), threads)
                 walls[threads].append(timed(lambda c=cmd: subprocess.run(
                     c, check=True, env=env, capture_output=True)))
             spare.append(spare_cores())

@@ -96,7 +96,9 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
 
 
 def run(args):
-    from oysterflow import geoparquet
+    import importlib
+    import threading
+
     from oysterflow.errors import OysterflowError
     from oysterflow.outlines import read_outline_features
     from oysterflow.tiling import available_cpus
@@ -116,7 +118,13 @@ def run(args):
     if not args.quiet and n > 5000:
         def progress(done, total):
             print(f"centerlines: {done}/{total} shells", file=sys.stderr)
+    # the writer's imports (pyarrow) load while the batches run
+    writer = threading.Thread(target=importlib.import_module, args=("oysterflow.geoparquet",))
+    writer.start()
     columns, geometry = centerline_table(features, params, progress, threads)
+    writer.join()
+    from oysterflow import geoparquet
+
     geoparquet.write(args.output, columns, geometry, crs=features["crs"])
     if not args.quiet:
         n_ok = int((columns["status"] == "ok").sum())
