@@ -209,7 +209,8 @@ def test_the_command_table_does_not_depend_on_threads_or_batches(hostile, tmp_pa
                                "level": np.arange(len(geoms)) % 3}, crs=CRS)
     features = read_outline_features(path, keep_fields=["level"])
     assert features["wkb"]  # parsed in the batches
-    one, lines = centerline_table(features, Params(), threads=1)
+    one, lines, wkb = centerline_table(features, Params(), threads=1)
+    assert list(wkb) == list(shapely.to_wkb(lines, flavor="iso"))
     # read and measured at once, as before the batches parsed their own features
     o = read_outlines(path, keep_fields=["level"])
     ref = centerlines(np.where(o.ok, o.polygons, None))
@@ -219,14 +220,15 @@ def test_the_command_table_does_not_depend_on_threads_or_batches(hostile, tmp_pa
     assert np.array_equal(one["level"], np.arange(len(geoms)) % 3)
     # batches of 7 give the rows of one batch, to rounding (a path's padding
     # depends on its batch), and the same rows on any number of threads
-    small, small_lines = centerline_table(features, Params(), threads=1, batch_size=7)
+    small, small_lines, _ = centerline_table(features, Params(), threads=1, batch_size=7)
     for key in one:
         if one[key].dtype.kind == "f":
             assert np.allclose(small[key], one[key], rtol=1e-12, atol=0, equal_nan=True), key
         else:
             assert np.array_equal(small[key], one[key]), key
     for threads in (2, 3):
-        other, other_lines = centerline_table(features, Params(), threads=threads, batch_size=7)
+        other, other_lines, _ = centerline_table(features, Params(), threads=threads,
+                                                 batch_size=7)
         assert other.keys() == one.keys()
         for key in one:
             assert np.array_equal(other[key], small[key], equal_nan=one[key].dtype.kind == "f"), key

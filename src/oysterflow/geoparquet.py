@@ -49,7 +49,8 @@ def _geometry_types(geoms) -> list[str]:
     return sorted(names[k // 2] + (" Z" if k % 2 else "") for k in kinds.tolist())
 
 
-def write(path, columns: dict, geometry, crs=None, geometry_column: str = "geometry") -> None:
+def write(path, columns: dict, geometry, crs=None, geometry_column: str = "geometry",
+          wkb=None) -> None:
     """Write a GeoParquet 1.1 file.
 
     Parameters
@@ -61,11 +62,15 @@ def write(path, columns: dict, geometry, crs=None, geometry_column: str = "geome
     geometry : array of shapely geometries (None for missing)
     crs : optional
         Anything pyproj understands; None writes an explicit unknown CRS.
+    wkb : array of bytes, optional
+        ``shapely.to_wkb(geometry, flavor="iso")``, where the caller made it
+        already (on threads of its own: shapely's WKB writer holds the GIL).
     """
     geometry = np.asarray(geometry, dtype=object)
     arrays = {name: _to_arrow(values) for name, values in columns.items()}
-    arrays[geometry_column] = _variable_width(shapely.to_wkb(geometry, flavor="iso").tolist(),
-                                              binary=True)
+    if wkb is None:
+        wkb = shapely.to_wkb(geometry, flavor="iso")
+    arrays[geometry_column] = _variable_width(np.asarray(wkb, dtype=object).tolist(), binary=True)
     table = pa.table(arrays)
     present = geometry[~shapely.is_missing(geometry)]
     column_meta = {

@@ -54,14 +54,23 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
     """The 2D central line table of outline features, one row per feature.
 
     ``features`` come from :func:`oysterflow.outlines.read_outline_features`.
-    Each batch of ``batch_size`` features is parsed, validated and measured on
-    one of ``threads`` threads, so that no step but GDAL's read runs alone;
+    Each batch of ``batch_size`` features is parsed, validated and measured,
+    and its lines encoded as WKB, on one of ``threads`` threads, so that of
+    the steps in between only GDAL's read and the Parquet write run alone;
     the batches are cut the same way for any thread count, and each feature's
     row depends on that feature only.
+
+    Returns
+    -------
+    columns : dict of str -> ndarray
+    geometry : ndarray of LineString or None
+    wkb : ndarray of bytes or None
+        ``geometry`` as ISO WKB, for :func:`oysterflow.geoparquet.write`.
     """
     from concurrent.futures import ThreadPoolExecutor
 
     import numpy as np
+    import shapely
 
     from oysterflow.centerline import centerlines
     from oysterflow.outlines import validated
@@ -81,18 +90,17 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
         columns = {"shell_id": outlines.ids, "status": status, "flags": flags}
         columns.update(result)
         columns.update(outlines.attributes)
-        return columns, geometry
+        return columns, geometry, shapely.to_wkb(geometry, flavor="iso")
 
     parts, done = [], 0
     with ThreadPoolExecutor(max(1, min(threads, len(batches)))) as pool:
-        for columns, geometry in (pool.map if threads > 1 else map)(measure, batches
-                                                                   or [slice(0, 0)]):
-            parts.append((columns, geometry))
-            done += len(geometry)
+        for part in (pool.map if threads > 1 else map)(measure, batches or [slice(0, 0)]):
+            parts.append(part)
+            done += len(part[1])
             if progress is not None:
                 progress(done, n)
-    columns = {key: np.concatenate([c[key] for c, _ in parts]) for key in parts[0][0]}
-    return columns, np.concatenate([g for _, g in parts])
+    columns = {key: np.concatenate([p[0][key] for p in parts]) for key in parts[0][0]}
+    return columns, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts])
 
 
 def run(args):
@@ -121,11 +129,11 @@ def run(args):
     # the writer's imports (pyarrow) load while the batches run
     writer = threading.Thread(target=importlib.import_module, args=("oysterflow.geoparquet",))
     writer.start()
-    columns, geometry = centerline_table(features, params, progress, threads)
+    columns, geometry, wkb = centerline_table(features, params, progress, threads)
     writer.join()
     from oysterflow import geoparquet
 
-    geoparquet.write(args.output, columns, geometry, crs=features["crs"])
+    geoparquet.write(args.output, columns, geometry, crs=features["crs"], wkb=wkb)
     if not args.quiet:
         n_ok = int((columns["status"] == "ok").sum())
         print(f"centerlines: {n_ok}/{n} shells ok, "
