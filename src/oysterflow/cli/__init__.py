@@ -99,9 +99,18 @@ def hide_unused_imports() -> None:
 def entry_point() -> int:
     """The ``oysterflow`` command: :func:`main` in a process of its own, where
     pandas and geopandas are never imported (:func:`hide_unused_imports`). Called
-    as a function, :func:`main` leaves imports as any other caller would have them."""
+    as a function, :func:`main` leaves imports as any other caller would have them.
+
+    When the command is done, the objects left are frozen (:func:`gc.freeze`):
+    the process is about to end, and the interpreter's last garbage
+    collections need not walk every object of numpy, pyproj, pyarrow and GDAL's
+    bindings."""
+    import gc
+
     hide_unused_imports()
-    return main()
+    code = main()
+    gc.freeze()
+    return code
 
 
 if __name__ == "__main__":
