@@ -45,7 +45,10 @@ def _geometry_types(geoms) -> list[str]:
         shapely.GeometryType.GEOMETRYCOLLECTION: "GeometryCollection",
     }
     present = geoms[~shapely.is_missing(geoms)]
-    kinds = np.unique(shapely.get_type_id(present) * 2 + shapely.has_z(present))
+    # a count of the 16 codes, not np.unique: that imports numpy.ma, at the
+    # end of every job and for nothing else
+    kinds = np.flatnonzero(np.bincount(shapely.get_type_id(present) * 2 + shapely.has_z(present),
+                                       minlength=16))
     return sorted(names[k // 2] + (" Z" if k % 2 else "") for k in kinds.tolist())
 
 
