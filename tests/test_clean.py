@@ -61,8 +61,26 @@ def test_poisson_heights_at_nodes_average_the_noise():
 
 
 def test_poisson_depth_follows_the_cell_and_the_strip():
-    assert poisson_depth(0.15, 0.005, 8) == 5
-    assert poisson_depth(0.30, 0.005, 8) == 6       # twice as long: one level more
+    assert poisson_depth(0.15, 0.005, 8) == 6       # 33 cells of 5 mm: 2**6 hold them
+    assert poisson_depth(0.30, 0.005, 8) == 7       # twice as long: one level more
+    assert poisson_depth(0.29, 0.005, 8) == 6       # 2**6 cells of 5 mm span 0.291 m / 1.1
     assert poisson_depth(0.30, 0.0005, 8) == 8      # capped
     with pytest.raises(OysterflowError, match="fit_degree"):
         Cleaning("surface", fit_degree=3)
+
+
+def test_strips_are_packed_into_the_smallest_square_that_holds_them():
+    from oysterflow.clean import GAP_CELLS, MARGIN, _pack
+
+    cleaning = Cleaning("poisson")
+    gap = GAP_CELLS * cleaning.cell
+    sizes = [(0.3, 0.02)] * 10                      # 10 rows of 2 + 2 cm: 0.38 m
+    depth, offsets, left = _pack(sizes, list(range(10)), cleaning)
+    side = 2**depth * cleaning.cell / MARGIN
+    assert depth == 7 and not left and side >= 0.38 > side / 2
+    assert sorted(y for _, y in offsets.values()) == pytest.approx(
+        [i * (0.02 + gap) for i in range(10)])
+    # More than the largest square holds: the rest goes to the next call.
+    depth, offsets, left = _pack([(0.25, 0.02)] * 10, list(range(10)),
+                                 Cleaning("poisson", depth=6))   # 0.291 m: 7 rows
+    assert depth == 6 and len(offsets) == 7 and left == [7, 8, 9]

@@ -28,10 +28,10 @@ as heights at its nodes, :func:`clean` gives cleaned points:
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from oysterflow.errors import OysterflowError
 
@@ -88,8 +88,11 @@ class Cleaning:
 
 
 FULL_DEPTH = 2  # depth to which the Poisson octree is complete
-POINTS_PER_CELL = 10  # points per finest Poisson cell kept for the reconstruction
+POINTS_PER_CELL = 10  # points per cell kept by default by thinning (the surface fit's disc)
+POISSON_POINTS = 4  # points per finest Poisson cell: its solve costs the same with more
 GAP_CELLS = 4  # Poisson cells between strips reconstructed together (B-spline support: 3)
+PACK_DEPTH = 7  # deepest octree that packs strips (at 8, medians rose 0.07 -> 0.10%)
+MARGIN = 1.1  # open3d's reconstruction cube over the points' extent (its default scale)
 STATS_SAMPLE = 500  # points that estimate the mean and spread of kNN distances
 # A tree queried a few hundred times is built faster unbalanced (same neighbours).
 FAST_BUILD = {"balanced_tree": False, "compact_nodes": False}
@@ -114,6 +117,8 @@ class OutlierTest:
     """
 
     def __init__(self, xyz: np.ndarray, k: int = 8, std_ratio: float = 2.0):
+        from scipy.spatial import cKDTree  # on use: the Poisson worker needs no scipy
+
         self.xyz, self.k = xyz, k
         self.tree = cKDTree(xyz, **FAST_BUILD) if len(xyz) > k else None
         if self.tree is not None:
@@ -158,23 +163,26 @@ def remove_outliers(xyz: np.ndarray, k: int = 8, std_ratio: float = 2.0) -> np.n
 
 
 def poisson_depth(extent: float, cell: float, max_depth: int) -> int:
-    """Octree depth whose finest cells are nearest ``cell`` (m) over ``extent`` (m).
+    """Octree depth whose finest cells are at most ``cell`` (m) over ``extent`` (m).
 
-    open3d fits the octree to a cube 1.1 times the points' largest extent.
+    open3d fits the octree to a cube ``MARGIN`` (1.1) times the points'
+    largest extent; :func:`poisson_surface` then widens the cube so its
+    cells are ``cell`` exactly, unless ``max_depth`` caps the depth.
 
     Examples
     --------
     >>> poisson_depth(0.15, 0.005, 8), poisson_depth(0.15, 0.001, 8), poisson_depth(0.01, 0.005, 8)
-    (5, 7, 3)
+    (6, 8, 3)
     """
-    depth = int(np.round(np.log2(max(1.1 * extent / cell, 1.0))))
+    depth = int(np.ceil(np.log2(max(MARGIN * extent / cell, 1.0))))
     return int(np.clip(depth, 3, max_depth))
 
 
-def thinning(xyz: np.ndarray, cell: float) -> int:
-    """Step ``m`` such that every m-th point leaves about ``POINTS_PER_CELL`` per cell.
+def thinning(xyz: np.ndarray, cell: float, per_cell: int = POINTS_PER_CELL) -> int:
+    """Step ``m`` such that every m-th point leaves about ``per_cell`` points per cell.
 
-    The density is the points per occupied ``cell`` x ``cell`` square in plan.
+    The density is the points per occupied ``cell`` x ``cell`` square in plan
+    (the first two columns of ``xyz``).
     Points in a canonical, pseudo-random order (:func:`oysterflow.lift.corridor_points`)
     make every m-th point a uniform sample.
 
@@ -186,11 +194,11 @@ def thinning(xyz: np.ndarray, cell: float) -> int:
     """
     keys = np.floor(xyz[:, :2] / cell).astype(np.int64)
     occupied = len(np.unique(keys[:, 0] * 2**32 + keys[:, 1]))
-    return max(int(len(xyz) // (occupied * POINTS_PER_CELL)), 1)
+    return max(int(len(xyz) // (occupied * per_cell)), 1)
 
 
 def poisson_surface(xyz: np.ndarray, depth: int = 7, density_quantile: float = 0.05,
-                    k_normals: int = 16):
+                    k_normals: int = 16, cell: float | None = None):
     """Poisson surface (Kazhdan et al. 2006) through the points, low-density parts trimmed.
 
     Normals are estimated from ``k_normals`` neighbours and turned upwards
@@ -199,7 +207,8 @@ def poisson_surface(xyz: np.ndarray, depth: int = 7, density_quantile: float = 0
     (a data race; Open3D issue 6828), and the tile jobs run side by side anyway.
     The octree is complete only to depth ``FULL_DEPTH``, and adapts to the
     points below it: a strip fills a small part of its cube, and open3d's
-    default (5) costs four times the solve.
+    default (5) costs four times the solve. With ``cell`` (m), the cube is
+    widened (never narrowed) to ``2**depth`` cells of that size.
 
     Returns
     -------
@@ -210,9 +219,12 @@ def poisson_surface(xyz: np.ndarray, depth: int = 7, density_quantile: float = 0
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
     cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(k_normals))
     cloud.orient_normals_to_align_with_direction(np.array([0.0, 0.0, 1.0]))
+    extent = float(np.ptp(xyz, axis=0).max()) if len(xyz) else 0.0
+    scale = MARGIN if cell is None or extent == 0 else max(MARGIN, 2**depth * cell / extent)
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-            cloud, depth=depth, linear_fit=False, n_threads=1, full_depth=min(FULL_DEPTH, depth))
+            cloud, depth=depth, scale=scale, linear_fit=False, n_threads=1,
+            full_depth=min(FULL_DEPTH, depth))
     density = np.asarray(density)
     mesh.remove_vertices_by_mask(density < np.quantile(density, density_quantile))
     return mesh
@@ -262,16 +274,17 @@ def surface_heights(mesh, start: np.ndarray, reach: float) -> np.ndarray:
 def poisson_heights(strips, cleaning: Cleaning) -> list[np.ndarray]:
     """Heights of the Poisson surface through each strip's points at its nodes.
 
-    Each strip's points are thinned to about ``POINTS_PER_CELL`` per cell
+    Each strip's points are thinned to about ``POISSON_POINTS`` per cell
     (:func:`thinning`; the paper also "reduced the amount of data") and
     cleared of outliers, then turned so its chord runs along x and laid with
-    the others, ``GAP_CELLS`` cells apart, in rows across a square as wide
-    as the longest strip (its height centred on its median): one Poisson
-    reconstruction (:func:`poisson_surface`) serves many shells, since much
-    of its cost is fixed per call and per depth. Its depth is the one whose
-    cells are nearest ``cleaning.cell`` across the square (capped at
-    ``cleaning.depth``); vertical rays read it at each node
-    (:func:`surface_heights`, within ``cleaning.max_shift`` of the start).
+    the others, ``GAP_CELLS`` cells apart, in rows across a square: the
+    smallest whose octree of ``cleaning.cell`` cells (:func:`poisson_depth`,
+    at most ``cleaning.depth`` levels) holds them all, else the largest,
+    again for those left. One Poisson reconstruction (:func:`poisson_surface`)
+    serves many shells, since much of its cost is fixed per call and grows
+    with the depth, while the rest follows the area covered by points.
+    Vertical rays read it at each node (:func:`surface_heights`, within
+    ``cleaning.max_shift`` of the start).
 
     Parameters
     ----------
@@ -285,34 +298,57 @@ def poisson_heights(strips, cleaning: Cleaning) -> list[np.ndarray]:
     list of ndarray, shape (m,)
         Heights, m; NaN where the surface is not within ``max_shift`` (all
         NaN for a strip with fewer than ``4 k`` inliers).
+
+    Examples
+    --------
+    >>> x, y = np.mgrid[0:0.1:0.002, -0.01:0.01:0.002].reshape(2, -1)
+    >>> xyz = np.c_[x, y, 0.2 * x + 0.0005 * np.sin(1e4 * x * y)]   # a noisy 1:5 ramp
+    >>> nodes = np.c_[np.linspace(0.01, 0.09, 5), np.zeros(5)]
+    >>> z = poisson_heights([(nodes, xyz, 0.2 * nodes[:, 0])], Cleaning("poisson"))[0]
+    >>> bool(np.all(np.abs(z - 0.2 * nodes[:, 0]) < 0.001))
+    True
     """
     heights = [np.full(len(nodes), np.nan) for nodes, _, _ in strips]
     laid = [_lay(nodes, xyz, start, cleaning) for nodes, xyz, start in strips]
     todo = sorted((i for i, piece in enumerate(laid) if piece is not None),
                   key=lambda i: -laid[i][2])
-    gap = GAP_CELLS * cleaning.cell
     while todo:
-        side, offsets, todo = _pack([laid[i][2:4] for i in todo], todo, gap)
+        depth, offsets, todo = _pack([laid[i][2:4] for i in todo], todo, cleaning)
         points = np.concatenate([laid[i][0] + [*xy, 0.0] for i, xy in offsets.items()])
         # float32 rays and open3d's unit cube: coordinates near the origin
         centre = points.mean(axis=0)
-        mesh = poisson_surface(points - centre, poisson_depth(side, cleaning.cell, cleaning.depth),
-                               cleaning.density_quantile)
+        mesh = poisson_surface(points - centre, depth, cleaning.density_quantile,
+                               cell=cleaning.cell)
         if len(mesh.triangles) == 0:
             continue
-        for i, xy in offsets.items():
-            z = surface_heights(mesh, laid[i][1] + [*xy, 0.0] - centre, cleaning.max_shift)
-            heights[i] = z + centre[2] + laid[i][4]
+        starts = [laid[i][1] + [*xy, 0.0] - centre for i, xy in offsets.items()]
+        z = surface_heights(mesh, np.concatenate(starts), cleaning.max_shift)
+        for i, part in zip(offsets, np.split(z, np.cumsum([len(s) for s in starts])[:-1]),
+                           strict=True):
+            heights[i] = part + centre[2] + laid[i][4]
     return heights
 
 
-def _pack(sizes, ids, gap):
-    """Shelf packing of strips (length, width) into a square as wide as the longest.
+def _pack(sizes, ids, cleaning):
+    """Shelf packing of strips (length, width) into the smallest square that holds them.
 
-    ``ids`` are sorted by decreasing length. Returns the square's side, the
+    ``ids`` are sorted by decreasing length. The square's side is what an
+    octree of ``cleaning.cell`` cells spans at a depth up to
+    ``cleaning.depth`` (at least the longest strip). Returns the depth, the
     plan offset of each strip placed, and the ids left for the next square.
     """
-    side = sizes[0][0]
+    gap = GAP_CELLS * cleaning.cell
+    low = poisson_depth(sizes[0][0], cleaning.cell, cleaning.depth)
+    for depth in range(low, max(low, min(PACK_DEPTH, cleaning.depth)) + 1):
+        side = max(2**depth * cleaning.cell / MARGIN, sizes[0][0])
+        offsets, left = _shelves(sizes, ids, gap, side)
+        if not left:
+            break
+    return depth, offsets, left
+
+
+def _shelves(sizes, ids, gap, side):
+    """Strips placed in rows across a square of ``side``: offsets and the ids left."""
     rows = []  # [y, height, x used]
     offsets, left, top = {}, [], 0.0
     for i, (length, width) in zip(ids, sizes, strict=True):
@@ -326,60 +362,96 @@ def _pack(sizes, ids, gap):
             continue
         offsets[i] = (row[2], row[0])
         row[2] += length + gap
-    return max(side, top - gap), offsets, left
+    return offsets, left
 
 
 def _lay(nodes, xyz, start, cleaning):
     """A strip's inliers and ray starts turned to run along x from the origin.
 
     Returns ``(points, starts, length, width, z0)``, or None with too few
-    inliers; heights are relative to ``z0``, the inliers' median.
+    inliers; heights are relative to ``z0``, the strip's median. The strip
+    is thinned in the turned frame, so a strip gives the same points wherever
+    it lies; the outlier test is open3d's (the same statistic as
+    :func:`remove_outliers` over all the thinned points), so the worker
+    process needs no scipy.
     """
-    xyz = xyz[::thinning(xyz, cleaning.cell)]
-    xyz = xyz[remove_outliers(xyz, cleaning.k, cleaning.std_ratio)]
-    if len(xyz) < 4 * cleaning.k:
-        return None
+    import open3d as o3d
+
     chord = nodes[-1] - nodes[0]
     angle = np.arctan2(chord[1], chord[0]) if np.any(chord) else 0.0
     turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
     plan = (xyz[:, :2] - nodes[0]) @ turn  # rows times the rotation by -angle
-    at = (nodes - nodes[0]) @ turn
-    low = np.minimum(plan.min(axis=0), at.min(axis=0))
-    high = np.maximum(plan.max(axis=0), at.max(axis=0))
     z0 = float(np.median(xyz[:, 2]))
-    return (np.c_[plan - low, xyz[:, 2] - z0], np.c_[at - low, start - z0],
-            float(high[0] - low[0]), float(high[1] - low[1]), z0)
+    local = np.c_[plan, xyz[:, 2] - z0][::thinning(plan, cleaning.cell, POISSON_POINTS)]
+    if len(local) > cleaning.k:
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(local))
+        local = local[cloud.remove_statistical_outlier(cleaning.k + 1, cleaning.std_ratio)[1]]
+    if len(local) < 4 * cleaning.k:
+        return None
+    at = (nodes - nodes[0]) @ turn
+    low = np.minimum(local[:, :2].min(axis=0), at.min(axis=0))
+    high = np.maximum(local[:, :2].max(axis=0), at.max(axis=0))
+    local[:, :2] -= low
+    return (local, np.c_[at - low, start - z0], float(high[0] - low[0]),
+            float(high[1] - low[1]), z0)
 
 
 class NativeCrash(RuntimeError):
     """The worker process of a native call died (e.g. a segmentation fault)."""
 
 
-def _quiet():
-    """Send this process's standard output and error to /dev/null, and end it with
-    its parent (Linux: a killed tile job leaves no idle worker behind)."""
+# The worker: the parent's sys.path arrives first on standard input, then
+# pickled (target, args) requests; replies go back on the original stdout.
+_SERVE = ("import pickle, sys; sys.path[:] = pickle.load(sys.stdin.buffer); "
+          "from oysterflow.clean import _serve; _serve()")
+
+
+def _serve():
+    """Answer pickled ``(target, args)`` requests on standard input until it closes.
+
+    Each reply is ``(True, result)`` or ``(False, exception)``. Standard output
+    and error then go to /dev/null (PoissonRecon prints warnings there that
+    no verbosity setting silences), and the process ends with its parent
+    (Linux: a killed tile job leaves no idle worker behind).
+    """
     import ctypes
     import os
+    import pickle
     import signal
     import sys
 
+    requests, replies = sys.stdin.buffer, os.fdopen(os.dup(1), "wb")
     null = os.open(os.devnull, os.O_WRONLY)
     os.dup2(null, 1)
     os.dup2(null, 2)
     if sys.platform.startswith("linux"):
         ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    while True:
+        try:
+            target, args = pickle.load(requests)
+        except EOFError:
+            return
+        try:
+            reply = pickle.dumps((True, target(*args)), protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:  # noqa: BLE001 - the caller re-raises it
+            try:
+                reply = pickle.dumps((False, exc))
+            except Exception:  # noqa: BLE001 - an exception that does not pickle
+                reply = pickle.dumps((False, RuntimeError(repr(exc))))
+        replies.write(reply)
+        replies.flush()
 
 
 class Worker:
     """Calls ``target`` in a separate process, so a crash of native code is caught.
 
-    One process (started on first use, by ``spawn``: no state inherited
-    from threads of the parent) serves the calls in turn. If it dies, the
-    call is retried once in a fresh process; a second death raises
+    One process (started on first use, a fresh interpreter that imports
+    only what ``target`` needs: no state inherited from threads of the
+    parent, no re-import of its main script) serves the calls in turn. If it
+    dies, the call is retried once in a fresh process; a second death raises
     :class:`NativeCrash`, and the next call starts a fresh process again.
-    The process's standard output and error go to /dev/null: PoissonRecon
-    prints warnings there that no verbosity setting silences (exceptions
-    still reach the caller). Use as a context manager, or call :meth:`close`.
+    Exceptions of ``target`` reach the caller. Use as a context manager, or
+    call :meth:`close`.
 
     Examples
     --------
@@ -389,29 +461,49 @@ class Worker:
     """
 
     def __init__(self, target):
-        self.target, self.pool = target, None
+        self.target, self.process = target, None
 
     def __call__(self, *args):
-        from concurrent.futures.process import BrokenProcessPool
+        import pickle
 
         for _ in range(2):
-            if self.pool is None:
-                import multiprocessing
-                from concurrent.futures import ProcessPoolExecutor
-
-                self.pool = ProcessPoolExecutor(1, multiprocessing.get_context("spawn"),
-                                                initializer=_quiet)
+            if self.process is None:
+                self.process = self._start()
             try:
-                return self.pool.submit(self.target, *args).result()
-            except BrokenProcessPool:
-                self.close()
+                pickle.dump((self.target, args), self.process.stdin,
+                            protocol=pickle.HIGHEST_PROTOCOL)
+                self.process.stdin.flush()
+                done, value = pickle.load(self.process.stdout)
+            except (BrokenPipeError, EOFError, pickle.UnpicklingError):
+                status = self.close()
+                continue
+            if not done:
+                raise value
+            return value
         raise NativeCrash(f"the worker process of {getattr(self.target, '__name__', 'a call')} "
-                          "died twice")
+                          f"died twice (exit status {status})")
+
+    @staticmethod
+    def _start():
+        import pickle
+        import subprocess
+        import sys
+
+        process = subprocess.Popen([sys.executable, "-c", _SERVE], stdin=subprocess.PIPE,
+                                   stdout=subprocess.PIPE)
+        pickle.dump(sys.path, process.stdin)
+        process.stdin.flush()
+        return process
 
     def close(self):
-        if self.pool is not None:
-            self.pool.shutdown(wait=True, cancel_futures=True)
-            self.pool = None
+        """End the process (if any); returns its exit status (negative: the signal)."""
+        if self.process is None:
+            return None
+        process, self.process = self.process, None
+        for pipe in (process.stdin, process.stdout):
+            with contextlib.suppress(OSError):  # a dead worker's pipe
+                pipe.close()
+        return process.wait()
 
     def __enter__(self):
         return self
@@ -451,7 +543,7 @@ def clean(xyz: np.ndarray, cleaning: Cleaning = Cleaning()) -> np.ndarray:
     centre = xyz.mean(axis=0)
     extent = float(np.ptp(xyz, axis=0).max())
     mesh = poisson_surface(xyz - centre, poisson_depth(extent, cleaning.cell, cleaning.depth),
-                           cleaning.density_quantile)
+                           cleaning.density_quantile, cell=cleaning.cell)
     if len(mesh.triangles) == 0:
         return xyz[:0]
     moved, shift = project_to_surface(mesh, xyz - centre)

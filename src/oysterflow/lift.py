@@ -42,7 +42,7 @@ from oysterflow.clip import CellIndex
 from oysterflow.surface import fit_heights
 
 RADIUS_TO_EDGE = 0.7  # largest fit radius, as a share of the node's distance to the outline
-POISSON_BATCH = 16  # shells per call of the Poisson worker (poisson_heights packs them)
+POISSON_BATCH = 64  # shells per call of the Poisson worker (poisson_heights packs them)
 
 
 @dataclass(frozen=True)
