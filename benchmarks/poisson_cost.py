@@ -2,7 +2,8 @@
 
 On one generated reef (the demo bed of ``cleaning_accuracy.py``), every shell
 is lifted three ways, each timed in CPU seconds of this process and its
-finished children (the new code's worker process, its start included):
+finished children (the new code's worker process, its start included), in
+turns ``--repeats`` times, the least of each counting:
 
 * ``outlier``: the baseline, ``lift_shells(..., Cleaning("outlier"))``;
 * ``old poisson``: the Poisson cleaning as shipped before (open3d on all
@@ -13,7 +14,8 @@ finished children (the new code's worker process, its start included):
 
 It prints the cost per shell of each, the Poisson part (minus the
 baseline) and the ratio old / new (target >= 10). Run:
-``.venv/bin/python benchmarks/poisson_cost.py [--n-shells 60] [--density 150] [--old-depth 7]``
+``.venv/bin/python benchmarks/poisson_cost.py [--n-shells 60] [--density 150] [--old-depth 7]
+[--repeats 3]``
 """
 
 from __future__ import annotations
@@ -73,6 +75,8 @@ def main():
     parser.add_argument("--old-depth", type=int, default=7,
                         help="7: the default of Cleaning before; 8: config.yaml's")
     parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="runs of each, in turns (the machine may be shared)")
     args = parser.parse_args()
     scene, _ = scene_of("demo", args.n_shells, args.seed)
     outlines = scene.reef["outline"]
@@ -80,18 +84,20 @@ def main():
     xyz = sample_cloud(scene, args.density, seed=args.seed)
     n = len(outlines)
     truth = scene.truth()
-    cost, error = {}, {}
-    for name, run in [
-        ("outlier", lambda: lift_shells(xyz, outlines, lines, Cleaning("outlier"))["length_3d"]),
-        ("old poisson", lambda: old_lift(xyz, outlines, lines, args.old_depth)),
-        ("new poisson", lambda: lift_shells(xyz, outlines, lines,
-                                            Cleaning("poisson"))["length_3d"]),
-    ]:
-        t0 = cpu()
-        length = run()
-        cost[name] = (cpu() - t0) / n
-        error[name] = (np.abs(length - truth["length_3d_true"])
-                       / truth["length_3d_true"])[~truth["encrusted"]]
+    runs = {
+        "outlier": lambda: lift_shells(xyz, outlines, lines, Cleaning("outlier"))["length_3d"],
+        "old poisson": lambda: old_lift(xyz, outlines, lines, args.old_depth),
+        "new poisson": lambda: lift_shells(xyz, outlines, lines,
+                                           Cleaning("poisson"))["length_3d"],
+    }
+    cost, error = {name: np.inf for name in runs}, {}
+    for _ in range(args.repeats):  # in turns; the least CPU of each counts
+        for name, run in runs.items():
+            t0 = cpu()
+            length = run()
+            cost[name] = min(cost[name], (cpu() - t0) / n)
+            error[name] = (np.abs(length - truth["length_3d_true"])
+                           / truth["length_3d_true"])[~truth["encrusted"]]
     print(f"{n} shells at {args.density:.0f} points/cm², CPU s per shell, and the "
           "median / p90 |length_3d - true| of those without encrusters (old: without "
           "the tip rule):")

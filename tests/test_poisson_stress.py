@@ -47,10 +47,34 @@ def test_poisson_lift_follows_the_true_surface(steep_reef):
 
 
 def test_a_worker_crash_is_retried_then_reported():
-    with Worker(segfault) as worker, pytest.raises(NativeCrash, match="died twice"):
-        worker()
+    with Worker(segfault, lean_open3d=True) as worker:
+        with pytest.raises(NativeCrash, match=r"died twice \(exit status -11\)"):
+            worker()
+        assert not worker.lean              # restarted with the whole of open3d
     with Worker(abs) as worker:           # a fresh worker serves the next calls
         assert worker(-2) == 2
+
+
+def test_an_exception_of_the_target_reaches_the_caller_and_the_worker_goes_on():
+    with Worker(int) as worker:
+        with pytest.raises(ValueError, match="invalid literal"):
+            worker("three")
+        first = worker.process.pid
+        assert worker("3") == 3 and worker.process.pid == first
+
+
+def test_a_script_without_a_main_guard_can_use_the_worker(tmp_path):
+    import subprocess
+    import sys
+
+    script = tmp_path / "lift_here.py"
+    script.write_text("from oysterflow.clean import Worker\n"
+                      "with Worker(abs, lean_open3d=True) as w:\n"
+                      "    print(w(-4))\n")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["4"]
 
 
 def test_a_native_crash_in_one_shell_keeps_every_row(steep_reef, monkeypatch):

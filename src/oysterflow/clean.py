@@ -403,16 +403,19 @@ class NativeCrash(RuntimeError):
 # The worker: the parent's sys.path arrives first on standard input, then
 # pickled (target, args) requests; replies go back on the original stdout.
 _SERVE = ("import pickle, sys; sys.path[:] = pickle.load(sys.stdin.buffer); "
-          "from oysterflow.clean import _serve; _serve()")
+          "from oysterflow.clean import _serve; _serve({lean})")
 
 
-def _serve():
+def _serve(lean: bool = False):
     """Answer pickled ``(target, args)`` requests on standard input until it closes.
 
     Each reply is ``(True, result)`` or ``(False, exception)``. Standard output
     and error then go to /dev/null (PoissonRecon prints warnings there that
     no verbosity setting silences), and the process ends with its parent
-    (Linux: a killed tile job leaves no idle worker behind).
+    (Linux: a killed tile job leaves no idle worker behind). With ``lean``,
+    open3d is imported first, without its ``visualization`` package: that
+    package imports dash and plotly, half the CPU of importing open3d, and
+    the worker draws nothing.
     """
     import ctypes
     import os
@@ -426,6 +429,11 @@ def _serve():
     os.dup2(null, 2)
     if sys.platform.startswith("linux"):
         ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if lean:
+        import types
+
+        sys.modules["open3d.visualization"] = types.ModuleType("open3d.visualization")
+        import open3d  # noqa: F401
     while True:
         try:
             target, args = pickle.load(requests)
@@ -450,8 +458,10 @@ class Worker:
     parent, no re-import of its main script) serves the calls in turn. If it
     dies, the call is retried once in a fresh process; a second death raises
     :class:`NativeCrash`, and the next call starts a fresh process again.
-    Exceptions of ``target`` reach the caller. Use as a context manager, or
-    call :meth:`close`.
+    Exceptions of ``target`` reach the caller. With ``lean_open3d``, the
+    process imports open3d without its drawing code (see :func:`_serve`);
+    once a process has died, the next ones import all of it, in case that
+    was the cause. Use as a context manager, or call :meth:`close`.
 
     Examples
     --------
@@ -460,22 +470,22 @@ class Worker:
     3
     """
 
-    def __init__(self, target):
-        self.target, self.process = target, None
+    def __init__(self, target, lean_open3d: bool = False):
+        self.target, self.lean, self.process = target, lean_open3d, None
 
     def __call__(self, *args):
         import pickle
 
         for _ in range(2):
-            if self.process is None:
-                self.process = self._start()
             try:
+                if self.process is None:
+                    self._start()
                 pickle.dump((self.target, args), self.process.stdin,
                             protocol=pickle.HIGHEST_PROTOCOL)
                 self.process.stdin.flush()
                 done, value = pickle.load(self.process.stdout)
             except (BrokenPipeError, EOFError, pickle.UnpicklingError):
-                status = self.close()
+                status, self.lean = self.close(), False
                 continue
             if not done:
                 raise value
@@ -483,17 +493,15 @@ class Worker:
         raise NativeCrash(f"the worker process of {getattr(self.target, '__name__', 'a call')} "
                           f"died twice (exit status {status})")
 
-    @staticmethod
-    def _start():
+    def _start(self):
         import pickle
         import subprocess
         import sys
 
-        process = subprocess.Popen([sys.executable, "-c", _SERVE], stdin=subprocess.PIPE,
-                                   stdout=subprocess.PIPE)
-        pickle.dump(sys.path, process.stdin)
-        process.stdin.flush()
-        return process
+        self.process = subprocess.Popen([sys.executable, "-c", _SERVE.format(lean=self.lean)],
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        pickle.dump(sys.path, self.process.stdin)
+        self.process.stdin.flush()
 
     def close(self):
         """End the process (if any); returns its exit status (negative: the signal)."""

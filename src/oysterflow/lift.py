@@ -359,7 +359,7 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
     index = CellIndex(xyz)
     fit = cleaning if cleaning.mode == "surface" else None
     batch = []  # Poisson: shells waiting for one call of the worker
-    with Worker(poisson_heights) as worker:
+    with Worker(poisson_heights, lean_open3d=True) as worker:
         for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
             if outline is None or line is None:
                 continue
