@@ -8,7 +8,9 @@ and lifts each half in its own process, both at once, as ``snakemake
 ``--code old`` runs the shipped code before this change on the same strips
 (open3d's Poisson on all threads, depth 8, in the job's own process). It
 prints, per round, each job's exit code (-11 is a segmentation fault) and
-the Poisson calls made, and at the end the totals.
+the shells it took through Poisson (old code: one reconstruction each; new
+code: each job's strips share its reconstructions, at least one per job),
+and at the end the totals.
 
 Run: ``.venv/bin/python benchmarks/poisson_stress.py [--rounds 6] [--code new|old]``
 """
@@ -92,9 +94,9 @@ def main():
         failed += sum(d[1] for d in done)
         crashes += sum(c != 0 for c in codes)
         print(f"round {r + 1}: {kind} bed, {density:.0f} points/cm², exit codes {codes}, "
-              f"Poisson calls {[d[0] + d[1] for d in done]}", flush=True)
-    print(f"{args.code} code: {calls} Poisson calls in {args.rounds} rounds, "
-          f"{crashes} job(s) died, {failed} shell(s) failed:poisson")
+              f"shells through Poisson {[d[0] + d[1] for d in done]}", flush=True)
+    print(f"{args.code} code: {calls} shells through Poisson in {2 * args.rounds} jobs "
+          f"({args.rounds} rounds), {crashes} job(s) died, {failed} shell(s) failed:poisson")
 
 
 if __name__ == "__main__":

@@ -20,10 +20,11 @@ as heights at its nodes, :func:`clean` gives cleaned points:
 ``poisson``
     outlier removal, then a Poisson surface (open3d) trimmed where its
     density of supporting points is low; the lift reads its height at the
-    nodes (:func:`poisson_heights`, a few shells at a time, run in a separate process by
-    :class:`Worker` so a crash of the native code costs one shell, not the
-    tile job); :func:`clean` projects every kept point onto it and drops
-    those that would move more than ``max_shift``.
+    nodes (:func:`poisson_heights`: the strips of many shells packed into
+    one reconstruction, run in a separate process by :class:`Worker` so a
+    crash of the native code costs one shell, not the tile job);
+    :func:`clean` projects every kept point onto it and drops those that
+    would move more than ``max_shift``.
 """
 
 from __future__ import annotations
@@ -89,9 +90,9 @@ class Cleaning:
 
 FULL_DEPTH = 2  # depth to which the Poisson octree is complete
 POINTS_PER_CELL = 10  # points per cell kept by default by thinning (the surface fit's disc)
-POISSON_POINTS = 4  # points per finest Poisson cell: its solve costs the same with more
+POISSON_POINTS = 6  # points per finest Poisson cell (at 4: p90 0.55% against 0.48% on a TLS bed)
 GAP_CELLS = 4  # Poisson cells between strips reconstructed together (B-spline support: 3)
-PACK_DEPTH = 7  # deepest octree that packs strips (at 8, medians rose 0.07 -> 0.10%)
+PACK_DEPTH = 7  # deepest octree that packs strips: one square at 8 cost as much as three at 7
 MARGIN = 1.1  # open3d's reconstruction cube over the points' extent (its default scale)
 STATS_SAMPLE = 500  # points that estimate the mean and spread of kNN distances
 # A tree queried a few hundred times is built faster unbalanced (same neighbours).
