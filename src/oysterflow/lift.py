@@ -44,7 +44,7 @@ from oysterflow.errors import OysterflowError
 from oysterflow.surface import fit_heights
 
 RADIUS_TO_EDGE = 0.7  # largest fit radius, as a share of the node's distance to the outline
-POISSON_BATCH = 16  # shells per call of the Poisson worker (poisson_heights packs them)
+POISSON_BATCH = 64  # shells per call of the Poisson worker (poisson_heights packs them)
 
 
 @dataclass(frozen=True)
@@ -362,7 +362,7 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
     index = CellIndex(xyz)
     fit = cleaning if cleaning.method == "surface" else None
     batch = []  # Poisson: shells waiting for one call of the worker
-    with Worker(poisson_heights) as worker:
+    with Worker(poisson_heights, lean_open3d=True) as worker:
         for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
             if outline is None or line is None:
                 continue
