@@ -148,6 +148,24 @@ def test_shells_on_a_tilted_bed_lie_in_it(tilted_reef):
     assert np.median(np.abs(got["roll_to_bed"][clean])) < 3.0
 
 
+def test_at_the_cloud_density_a_point_is_kept_whatever_else_the_tile_holds():
+    rng = np.random.default_rng(3)
+    shell = np.c_[rng.uniform(0, 0.5, (100_000, 2)), rng.normal(0, 1e-3, 100_000)]  # 40/cm²
+    busy = np.c_[rng.uniform(0.5, 1.0, (400_000, 2)), np.zeros(400_000)]           # 160/cm²
+
+    def kept_of_shell(xyz, **kw):
+        out = orientation.thin(xyz, 4.0, **kw)
+        return out[out[:, 0] < 0.5]
+
+    alone, beside = shell, np.r_[shell, busy]
+    # Each tile's own estimate differs (the busy half doubles the median): so does the sample.
+    assert len(kept_of_shell(beside)) < 0.8 * len(kept_of_shell(alone))
+    a = kept_of_shell(alone, cloud_density=40e4)
+    b = kept_of_shell(beside, cloud_density=40e4)
+    assert np.array_equal(a[np.lexsort(a.T)], b[np.lexsort(b.T)])
+    assert 0.08 < len(a) / len(shell) < 0.12
+
+
 def test_a_shell_at_a_known_yaw_comes_back_within_3_degrees(tilted_reef):
     reef, bed, yaw, lifted, got = tilted_reef
     clean = reef["overlap"] == 0

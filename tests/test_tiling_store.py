@@ -206,3 +206,14 @@ def test_a_tile_keeps_the_bed_ring_of_its_outlines_when_given_its_width(cloud):
 
     assert kept(0.05) == 1.0
     assert kept(0.0) < 0.5  # the cells near the outline alone miss most of the ring
+
+
+def test_the_cloud_density_is_the_same_from_the_store_and_from_the_cloud(cloud, tmp_path):
+    files, parts = cloud
+    from_files = tiling.cloud_density([str(p) for p in files], "EPSG:25833")
+    # file a: 130,000 points over its header's 2 m x 2 m extent, the densest
+    assert from_files == pytest.approx(130_000 / 4.0, rel=1e-3)
+    assert tiling.cloud_density([str(p) for p in parts], "EPSG:25833") == from_files
+    assert tiling.cloud_density([str(p) for p in parts[2:]], "EPSG:25833") == pytest.approx(
+        60_000 / 4.0, rel=1e-3)  # the parts of b name only b
+    assert tiling.cloud_density([str(files[0])], "EPSG:4326", "transform") is None

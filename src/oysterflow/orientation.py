@@ -246,14 +246,18 @@ def ring_and_shell_points(index: CellIndex, outline, grown, near=()):
 _MIX = np.array([0x9E3779B97F4A7C15, 0xBF58476D1CE4E5B9, 0x94D049BB133111EB], dtype=np.uint64)
 
 
-def thin(xyz, density: float = BED_DENSITY, cell: float = 0.05) -> np.ndarray:
+def thin(xyz, density: float = BED_DENSITY, cell: float = 0.05,
+         cloud_density: float | None = None) -> np.ndarray:
     """An order-free sample of a cloud at about ``density`` points per cm².
 
-    The cloud's density is the median count of its occupied ``cell``-sized
-    squares; points are kept by a hash of their coordinates (0.1 mm), so the
-    sample depends on the points only, not on the order a file holds them
-    in (the hash mixes the bits of the three coordinates). A cloud already
-    that sparse is returned whole.
+    The cloud's density is ``cloud_density`` (points per m², e.g.
+    :func:`oysterflow.tiling.cloud_density`), or else the median count of the
+    occupied ``cell``-sized squares of ``xyz``; points are kept by a hash of
+    their coordinates, so the sample depends on the points only, not on the
+    order a file holds them in (the hash mixes the bits of the three
+    coordinates). With ``cloud_density``, a point is kept or not whatever
+    else ``xyz`` holds: a shell's bed points are the same in any tile. A
+    cloud already that sparse is returned whole.
 
     Examples
     --------
@@ -269,19 +273,26 @@ def thin(xyz, density: float = BED_DENSITY, cell: float = 0.05) -> np.ndarray:
     key = bits[:, 0] * _MIX[0]
     key ^= bits[:, 1] * _MIX[1]
     key ^= bits[:, 2] * _MIX[2]
-    # the density is estimated on a sixteenth of the points, picked by the same hash
-    sample = xyz[key < np.uint64(2**60), :2]
-    if len(sample) < 100:
-        return xyz
-    grid = np.floor((sample - sample.min(axis=0)) / cell).astype(np.int64)
-    counts = np.bincount(grid[:, 0] * (grid[:, 1].max() + 1) + grid[:, 1])
-    step = int(16 * np.median(counts[counts > 0]) / (cell * 100) ** 2 // density)
+    if cloud_density is not None:
+        step = int(cloud_density / 1e4 // density)
+    else:
+        step = _estimated_step(xyz[key < np.uint64(2**60), :2], density, cell)
     if step <= 1:
         return xyz
     return xyz[key < np.uint64(2**64 // step)]
 
 
-def bed_columns(xyz, outlines, lines, ring_width: float = RING_WIDTH, others=None) -> dict:
+def _estimated_step(sample, density: float, cell: float) -> int:
+    """Thinning step from a sixteenth of the points (picked by :func:`thin`'s hash)."""
+    if len(sample) < 100:
+        return 1
+    grid = np.floor((sample - sample.min(axis=0)) / cell).astype(np.int64)
+    counts = np.bincount(grid[:, 0] * (grid[:, 1].max() + 1) + grid[:, 1])
+    return int(16 * np.median(counts[counts > 0]) / (cell * 100) ** 2 // density)
+
+
+def bed_columns(xyz, outlines, lines, ring_width: float = RING_WIDTH, others=None,
+                cloud_density: float | None = None) -> dict:
     """Every shell's bed and attitude to it (the columns of :data:`COLUMNS`).
 
     Parameters
@@ -295,6 +306,9 @@ def bed_columns(xyz, outlines, lines, ring_width: float = RING_WIDTH, others=Non
         Width of the ring of bed points around each outline, m.
     others : sequence of shapely.Polygon, optional
         All outlines near the tile, kept out of the rings (default: ``outlines``).
+    cloud_density : float, optional
+        Points per m² of the whole cloud, for :func:`thin`; without it the
+        thinning follows the density of ``xyz``.
 
     Returns
     -------
@@ -310,7 +324,7 @@ def bed_columns(xyz, outlines, lines, ring_width: float = RING_WIDTH, others=Non
     todo = ~shapely.is_missing(outlines) & ~shapely.is_missing(lines)
     if not todo.any():
         return out
-    index = CellIndex(thin(xyz), cell=0.05)
+    index = CellIndex(thin(xyz, cloud_density=cloud_density), cell=0.05)
     shells = outlines[todo]
     others = shells if others is None else np.asarray(others, dtype=object)
     others = others[~shapely.is_missing(others)]

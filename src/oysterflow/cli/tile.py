@@ -35,7 +35,7 @@ def add_arguments(parser):
 
 
 def run(args):
-    from oysterflow import geoparquet, tilejob
+    from oysterflow import geoparquet, tilejob, tiling
     from oysterflow.centerline import centerlines
     from oysterflow.lift import lift_shells
     from oysterflow.orientation import bed_columns
@@ -56,8 +56,10 @@ def run(args):
                          report=progress)
     columns, geometry = tilejob.tile_table(args.tile, outlines, rows, lines2d, lifted)
     # attitude to the local bed (oysterflow.orientation): the bed_* and *_to_bed columns
+    # thinned at the whole cloud's density: a shell's bed is the same in any tile
+    density = tiling.cloud_density(args.points, crs, args.points_crs)
     columns.update(bed_columns(xyz, outlines.polygons[rows], geometry, args.bed_ring_width,
-                               others=outlines.polygons))
+                               others=outlines.polygons, cloud_density=density))
     geoparquet.write(args.output, columns, geometry, crs)
     ok = int((columns["status"] == "ok").sum())
     progress(f"tile {args.tile}: {ok} / {len(rows)} shells lifted ({cleaning.method}) in "

@@ -28,14 +28,14 @@ from oysterflow.tiling.grid import (
                                     tile_row,
                                     write_index,
 )
-from oysterflow.tiling.points import load_tile_points
+from oysterflow.tiling.points import cloud_density, load_tile_points
 from oysterflow.tiling.routing import MAX_ROUTING_CELLS, TileRouter, router_of
 from oysterflow.tiling.streaming import available_cpus, write_tile_points
 from oysterflow.tiling.xyz import count_points, read_points, write_points
 
 __all__ = ["AUTO_STEP", "BYTES_PER_POINT", "DEFAULT_MARGIN", "DEFAULT_TILE_SIZE",
            "MAX_ROUTING_CELLS", "SNAP", "TILE_MEMORY", "TileRouter", "auto_tile_size",
-           "available_cpus", "count_points", "halo_bounds", "index_of_file", "largest_outline",
-           "load_tile_points", "points_density", "read_index", "read_points", "router_of",
-           "tile_id", "tile_index", "tile_row", "write_index", "write_points",
+           "available_cpus", "cloud_density", "count_points", "halo_bounds", "index_of_file",
+           "largest_outline", "load_tile_points", "points_density", "read_index", "read_points",
+           "router_of", "tile_id", "tile_index", "tile_row", "write_index", "write_points",
            "write_tile_points"]

@@ -63,3 +63,41 @@ def load_tile_points(points, bounds, outlines_crs=None, points_crs: str = "check
         keep, _ = router.route(xyz[:, 0], xyz[:, 1])
         xyz = xyz[keep]
     return xyz
+
+
+def cloud_density(points, outlines_crs=None, points_crs: str = "check") -> float | None:
+    """Points per m² of the cloud behind ``points``, the same for every tile.
+
+    The densest cloud file's header count over its extent
+    (:func:`oysterflow.tiling.points_density`), for cloud files and for the
+    parts of a point store alike (each part names its cloud file), so that a
+    shell's thinned bed points do not depend on the tile it falls in. None
+    for a ``.xyz`` file, for a cloud reprojected to the outlines' CRS (its
+    header extent is in other units), for a header without an extent and
+    for a store whose cloud files are gone: the bed fit then estimates the
+    density from the tile's own points.
+
+    Examples
+    --------
+    >>> cloud_density(["tile.xyz"]) is None
+    True
+    """
+    from oysterflow import pointcloud
+    from oysterflow.errors import OysterflowError
+    from oysterflow.tiling.grid import points_density
+
+    items = [points] if isinstance(points, str | Path) else list(points)
+    if not items or any(str(p).endswith(".xyz") for p in items):
+        return None
+    if all(str(p).endswith(".cells") for p in items):
+        from oysterflow.tiling import store
+
+        items = sorted({store.read_part_table(p)[0]["source"] for p in items})
+    try:
+        files, transforms = pointcloud.check_cloud(items, outlines_crs, points_crs,
+                                                   report=lambda message: None)
+        if any(t is not None for t in transforms):
+            return None
+        return points_density([f.path for f in files])
+    except OysterflowError:  # e.g. a store whose cloud files are gone
+        return None
