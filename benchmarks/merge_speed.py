@@ -1,13 +1,16 @@
-"""Time of the merge on a generated reef of Stetten's size, and where it goes.
+"""Time of the merge on a generated reef of Stetten's size, and the tile jobs' share of it.
 
 A generated reef (``oysterflow.synth.reef``, 10 % fragments) of --n outlines
-gets its 2D central lines (the baseline, measured in the same run), a tile
-table made of them, and then the merge of :mod:`oysterflow.reef` with the
-length intervals (``metrics.uncertainty_draws`` redrawn outlines per shell).
-Prints the merge's time and, timed apart, its parts: the redrawing of the
-outlines (:func:`oysterflow.uncertainty.perturb`), the 2D central lines of the
-redrawn outlines, and the merge without intervals (attributes, Feret length,
-metrics), each as a ratio to the baseline.
+gets its 2D central lines (the baseline, measured in the same run) and a tile
+table made of them, with the ``length_spread`` column the tile jobs write
+(:func:`oysterflow.tilejob.length_spread`, ``metrics.uncertainty_draws``
+redrawn outlines per ok shell). Prints, wall and CPU time (all threads), each
+as a ratio to the baseline:
+
+* the redrawing the tile jobs do, in all and per shell;
+* the merge of :mod:`oysterflow.reef` with the length intervals, which only
+  combines the tiles' spreads, and without them (attributes, Feret length,
+  metrics).
 
 Run: ``.venv/bin/python benchmarks/merge_speed.py [--n 10284] [--draws 4]``
 """
@@ -20,9 +23,16 @@ import time
 import numpy as np
 import pyarrow as pa
 
-from oysterflow import reef, synth, uncertainty
+from oysterflow import reef, synth, tilejob, uncertainty
 from oysterflow.centerline import centerlines
 from oysterflow.outlines import Outlines
+
+
+def timed(function, *args):
+    """(result, wall s, CPU s) of ``function(*args)``."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = function(*args)
+    return out, time.perf_counter() - t0, time.process_time() - c0
 
 
 def main() -> None:
@@ -37,37 +47,32 @@ def main() -> None:
     print(f"{args.n} outlines, {vertices:.0f} vertices each on average, "
           f"{args.draws} draws")
 
-    t0 = time.perf_counter()
-    lines = centerlines(polygons)
-    t_lines = time.perf_counter() - t0
-    print(f"baseline, the 2D central lines of the outlines: {t_lines:.1f} s")
+    lines, t_lines, c_lines = timed(centerlines, polygons)
+    print(f"baseline, the 2D central lines of the outlines: {t_lines:.1f} s, "
+          f"{c_lines:.1f} CPU-s")
+    redrawing = uncertainty.Redrawing(uncertainty_draws=args.draws)
+    spread, t_spread, c_spread = timed(tilejob.length_spread, polygons, lines["status"],
+                                       None, redrawing)
+    n_ok = int((lines["status"] == "ok").sum())
+    print(f"tile jobs' redrawing ({n_ok} ok shells): {t_spread:.1f} s = "
+          f"{t_spread / t_lines:.2f}x the baseline, {c_spread:.1f} CPU-s = "
+          f"{c_spread / c_lines:.2f}x; {1e3 * c_spread / n_ok:.2f} CPU-ms per shell")
 
     table = pa.table({"shell_id": r["shell_id"], "status": lines["status"],
-                      "length_2d": lines["length_2d"], "max_width": lines["max_width"]})
+                      "length_2d": lines["length_2d"], "max_width": lines["max_width"],
+                      **spread})
     outlines = Outlines(ids=r["shell_id"], polygons=polygons,
                         status=np.full(args.n, "ok", dtype=object),
                         flags=np.full(args.n, "", dtype=object),
                         attributes={"complete": np.where(r["complete"], "complete",
                                                          "fragment")})
-    timed = {}
-    for draws in (args.draws, 0):
-        settings = reef.Settings(complete_field="complete", uncertainty_draws=draws)
-        t0 = time.perf_counter()
-        reef.shells_table(table, lines["geometry"], settings, outlines)
-        timed[draws] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    redrawn = [uncertainty.perturb(polygons, settings.digitising_error, [0, k])
-               for k in range(args.draws)]
-    t_redraw = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    centerlines(np.concatenate(redrawn))
-    t_redrawn_lines = time.perf_counter() - t0
-    t_merge = timed[args.draws]
-    print(f"merge: {t_merge:.1f} s = {t_merge / t_lines:.1f}x the baseline")
-    for name, value in (("redrawing the outlines", t_redraw),
-                        ("2D lines of the redrawn outlines", t_redrawn_lines),
-                        ("the merge without intervals", timed[0])):
-        print(f"  {name}: {value:.1f} s = {value / t_lines:.2f}x the baseline")
+    settings = reef.Settings(complete_field="complete")
+    for name, of in (("merge", table), ("merge without intervals",
+                                        table.drop_columns(list(spread)))):
+        _, t, c = timed(reef.shells_table, of, lines["geometry"], settings, outlines)
+        print(f"{name}: {t:.1f} s = {t / t_lines:.2f}x the baseline, {c:.1f} CPU-s = "
+              f"{c / c_lines:.2f}x")
+
 
 if __name__ == "__main__":
     main()

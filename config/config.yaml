@@ -58,8 +58,8 @@ metrics:
   curved_threshold: 0.2           # rel_residual flag threshold (paper, section 3)
   complete_field: null            # outline field marking complete shells vs fragments (null: all complete)
   bed_ring_width: 0.05            # m, ring of bed points around each outline (orientation to the bed)
-  digitising_error: 0.0005        # m, outline digitising error for the length intervals (one 0.5 mm pixel)
-  uncertainty_draws: 4            # redrawn outlines per shell for the length intervals (0: none)
+  digitising_error: 0.0005        # m, outline digitising error for the length intervals (one 0.5 mm pixel; tile job)
+  uncertainty_draws: 4            # redrawn outlines per shell for the length intervals (0: none; tile job)
 
 evaluation:                       # against the reference lines (paper, Fig. 9)
   ring_width: 0.005               # m

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from oysterflow import carbonate, evaluate, orientation, reef
+from oysterflow import carbonate, evaluate, orientation, reef, uncertainty
 from oysterflow.centerline import Params
 from oysterflow.clean import Cleaning
 from oysterflow.cli import build_parser, options
@@ -31,7 +31,8 @@ SECTIONS = {
     "centerline": ((Params,), {}),
     "cleaning": ((Cleaning,), {}),
     "lift": ((Lifting,), {}),
-    "metrics": ((reef.Settings,), {"bed_ring_width": orientation.RING_WIDTH}),
+    "metrics": ((reef.Settings, uncertainty.Redrawing),
+                {"bed_ring_width": orientation.RING_WIDTH}),
     "evaluation": ((evaluate.Settings,), {}),
     # the coefficients' null defaults stand for carbonate.EXAMPLE
     "carbonate": ((carbonate.Coefficients, carbonate.Tables), {}),
@@ -42,7 +43,8 @@ SECTIONS = {
 OPTIONS_ONLY = {"demo": {"n_files", "noise", "outliers"}}
 # top-level keys and store keys with a default in the code
 CONSTANTS = {("tile_size",): DEFAULT_TILE_SIZE, ("store", "cell_size"): DEFAULT_CELL_SIZE}
-# section -> a command taking its keys as options
+# section -> a command taking its keys as options (and the keys another command takes)
+TILE_METRICS = {"bed_ring_width", "digitising_error", "uncertainty_draws"}
 COMMANDS = {"centerline": "tile", "cleaning": "tile", "lift": "clip", "metrics": "merge",
             "evaluation": "evaluate", "carbonate": "carbonate", "demo": "demo"}
 
@@ -116,12 +118,18 @@ def defaults_of(command) -> dict:
 def test_every_key_is_an_option_of_its_command_with_the_schema_default(section):
     have = defaults_of(COMMANDS[section])
     for key, spec in SCHEMA["properties"][section]["properties"].items():
-        if key == "dir" or (section == "metrics" and key == "bed_ring_width"):
+        if key == "dir" or (section == "metrics" and key in TILE_METRICS):
             continue
         assert key in have, f"oysterflow {COMMANDS[section]} has no --{key.replace('_', '-')}"
         if "default" in spec and section != "carbonate":  # carbonate: unset, for its YAML
             assert have[key] == spec["default"], key
     if section == "metrics":
+        defaults = section_defaults(*SECTIONS["metrics"])
+        redrawing = ("digitising_error", "uncertainty_draws")
+        for command in ("tile", "lift"):  # the two ways of a tile job
+            assert {k: defaults_of(command)[k] for k in redrawing} == {
+                k: defaults[k] for k in redrawing}
+        assert not TILE_METRICS & set(have)  # the merge redraws nothing
         assert defaults_of("tile")["bed_ring_width"] == spec_default("metrics", "bed_ring_width")
 
 

@@ -7,7 +7,7 @@ import pytest
 import shapely
 from conftest import length_3d
 
-from oysterflow import geoparquet, synth
+from oysterflow import geoparquet, synth, tilejob, uncertainty
 from oysterflow.cli import main
 from oysterflow.errors import OysterflowError
 
@@ -49,7 +49,10 @@ def reef_tiles(tmp_path):
     for t in np.unique(tile):
         rows = np.flatnonzero(tile == t)[::-1]  # unsorted on purpose
         path = tmp_path / f"tile_{t}.parquet"
-        geoparquet.write(path, {k: v[rows] for k, v in columns.items()}, lines[rows], CRS)
+        of_tile = {k: v[rows] for k, v in columns.items()}
+        # each tile job redraws its own ok outlines (oysterflow.tilejob)
+        of_tile.update(tilejob.length_spread(reef["outline"][rows], status[rows]))
+        geoparquet.write(path, of_tile, lines[rows], CRS)
         paths.append(str(path))
     outlines = tmp_path / "outlines.gpkg"
     pyogrio.raw.write(outlines, shapely.to_wkb(reef["outline"]),
@@ -128,10 +131,9 @@ def test_unknown_ids_and_crs_mismatch(reef_tiles, capsys):
     assert "not in the outline file" in capsys.readouterr().err
 
 
-def test_merge_adds_length_intervals_and_qa_score(reef_tiles):
+def test_merge_adds_length_intervals_and_qa_score(reef_tiles, capsys):
     tmp, paths, reef, arch, l3 = reef_tiles
-    assert run_merge(tmp, paths, "--outlines", str(tmp / "outlines.gpkg"),
-                     "--uncertainty-draws", "3") == 0
+    assert run_merge(tmp, paths, "--outlines", str(tmp / "outlines.gpkg")) == 0
     t = geoparquet.read(tmp / "shells.parquet")[0].to_pydict()
     l2, ok = np.array(t["length_2d"]), np.isfinite(l3)
     for dim, length in (("2d", l2), ("3d", np.array(t["length_3d"], dtype=float))):
@@ -142,8 +144,22 @@ def test_merge_adds_length_intervals_and_qa_score(reef_tiles):
     assert (qa[ok] > 0).all() and (qa[ok] < 0.2).all()
     # strongly arched shells (the relief term) are less certain than flat ones
     assert np.median(qa[ok & (arch > 0.2)]) > np.median(qa[ok & (arch < 0.1)])
-    assert run_merge(tmp, paths, "--outlines", str(tmp / "outlines.gpkg"),
-                     "--uncertainty-draws", "1") == 2
+    # the tiles' spreads give the intervals the whole reef's outlines redrawn at once gave
+    order = np.argsort(reef["shell_id"])
+    ok_sorted = np.isfinite(l3[order])
+    spread = np.full(len(order), np.nan)
+    spread[ok_sorted] = uncertainty.length_spread(reef["outline"][order][ok_sorted])["spread"]
+    np.testing.assert_array_equal(np.array(t["length_spread"], dtype=float), spread)
+    want = uncertainty.intervals(np.where(ok_sorted, l2, np.nan), t["length_3d"], spread)
+    for name, values in want.items():
+        np.testing.assert_array_equal(np.array(t[name], dtype=float), values)
+    assert np.nanmin(spread) > 0 and np.nanmax(spread) < 0.01  # m: sub-cm for 0.5 mm
+    # tables of tiles run without intervals and with them do not mix
+    table, geometry, _ = geoparquet.read(paths[0])
+    geoparquet.write(paths[0], {k: table.column(k) for k in table.column_names
+                                if k != "length_spread"}, geometry, CRS)
+    assert run_merge(tmp, paths, "--outlines", str(tmp / "outlines.gpkg")) == 2
+    assert "uncertainty_draws" in capsys.readouterr().err
 
 
 def _summary_values(columns):
@@ -184,8 +200,10 @@ def test_the_library_merges_without_the_command(reef_tiles):
 
     tmp, paths, reef_, arch, l3 = reef_tiles
     table, geometry, _ = reef.read_tiles(paths)
-    settings = reef.Settings(overlap_field="overlap", uncertainty_draws=0)
+    settings = reef.Settings(overlap_field="overlap")
     outlines = read_outlines(tmp / "outlines.gpkg", keep_fields=settings.fields)
+    # tiles run with uncertainty_draws 0 have no length_spread: no intervals
+    table = table.drop_columns(["length_spread"])
     columns, lines = reef.shells_table(table, geometry, settings, outlines)
     order = np.argsort(reef_["shell_id"])
     assert np.asarray(columns["shell_id"]).tolist() == reef_["shell_id"][order].tolist()
@@ -197,10 +215,10 @@ def test_the_library_merges_without_the_command(reef_tiles):
 
 
 def test_settings_refuse_a_single_draw():
-    from oysterflow import reef
-
     with pytest.raises(OysterflowError, match="uncertainty_draws"):
-        reef.Settings(uncertainty_draws=1)
+        uncertainty.Redrawing(uncertainty_draws=1)
+    assert tilejob.length_spread([None], ["ok"], redrawing=uncertainty.Redrawing(
+        uncertainty_draws=0)) == {}
 
 
 def test_a_reef_where_every_shell_failed_runs_to_the_end(reef_tiles, capsys):

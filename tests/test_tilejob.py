@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import shapely
 
-from oysterflow import geoparquet, tiling
+from oysterflow import geoparquet, tiling, uncertainty
 from oysterflow.cli import main
 from oysterflow.outlines import write_vector
 
@@ -67,6 +67,12 @@ def test_length_3d_within_one_percent_and_independent_of_the_grid(demo):
     lb = np.array([b[i]["length_3d"] for i in ids])
     np.testing.assert_allclose(lb, l3, rtol=1e-12)
     assert [a[i]["n_points"] for i in ids] == [b[i]["n_points"] for i in ids]
+    # each outline's redrawing is seeded by the outline, not its tile or row: the spread
+    # is the one of the whole reef's outlines redrawn at once
+    spread = uncertainty.length_spread(list(outlines.values()))["spread"]
+    assert [a[i]["length_spread"] for i in ids] == [b[i]["length_spread"] for i in ids] \
+        == spread.tolist()
+    assert 0 < np.median(spread) < 0.005  # m, for a 0.5 mm digitising error
 
 
 def _outlines(d):
@@ -99,9 +105,18 @@ def test_clip_then_lift_equals_tile_and_poisson_runs(demo, tmp_path):
     run_ok("tile", t, *common, *points, "-o", tmp_path / "tile.parquet")
     split, g_split, _ = geoparquet.read(tmp_path / "lift.parquet")
     whole, g_whole, _ = geoparquet.read(tmp_path / "tile.parquet")
-    for c in ("shell_id", "status", "n_points", "n_nodes", "n_jumps", "length_3d"):
+    for c in ("shell_id", "status", "n_points", "n_nodes", "n_jumps", "length_3d",
+              "length_spread"):
         assert split.column(c).equals(whole.column(c)), c
     assert all(a.equals_exact(b, 1e-12) for a, b in zip(g_split, g_whole, strict=True))
+    # the redrawing's settings are the tile job's: a larger error, a larger spread; none
+    run_ok("tile", t, *common, *points, "--digitising-error", 0.003, "--uncertainty-draws", 3,
+           "-o", tmp_path / "rough.parquet")
+    rough = geoparquet.read(tmp_path / "rough.parquet")[0].column("length_spread").to_numpy()
+    assert np.median(rough) > 2 * np.median(whole.column("length_spread").to_numpy())
+    run_ok("lift", t, *common, "--clipped", tmp_path / "clip.parquet", "--centerlines",
+           tmp_path / "cl.parquet", "--uncertainty-draws", 0, "-o", tmp_path / "none.parquet")
+    assert "length_spread" not in geoparquet.read(tmp_path / "none.parquet")[0].column_names
     # The Poisson path, on the same tile.
     run_ok("tile", t, *common, *points, "--method", "poisson", "--poisson-depth", 7,
            "-o", tmp_path / "poisson.parquet")

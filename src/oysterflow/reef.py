@@ -5,7 +5,9 @@ The tile jobs (docs/architecture.md) each write one table of their shells.
 outline appears exactly once (``ok`` or ``failed:<reason>``), and adds the
 per-shell metrics and flags (:mod:`oysterflow.metrics`), the outline
 attributes (overlap level, convexity, complete shell or fragment), the
-outlines' Feret length and the length intervals (:mod:`oysterflow.uncertainty`).
+outlines' Feret length and the length intervals (:mod:`oysterflow.uncertainty`),
+from the ``length_spread`` each tile job gave its ok shells: the merge
+redraws no outline.
 :func:`summary` gives the reef-wide counts and statistics; the length,
 residual and orientation statistics count complete shells only, as the paper's
 1121 complete shells among 10,284 outlined objects (Djuricic et al. 2016,
@@ -42,24 +44,12 @@ class Settings:
         complete.
     curved_threshold : float
         rel_residual above which a shell is flagged (paper, section 3: 0.20).
-    digitising_error : float
-        Std of the outlines' digitising error, m (one 0.5 mm orthophoto pixel).
-    uncertainty_draws : int
-        Redrawn outlines per shell for the length intervals (0: none).
     """
 
     overlap_field: str | None = None
     convexity_field: str | None = None
     complete_field: str | None = None
     curved_threshold: float = metrics.CURVED_THRESHOLD
-    digitising_error: float = uncertainty.DIGITISING_ERROR
-    uncertainty_draws: int = uncertainty.DRAWS
-
-    def __post_init__(self):
-        if self.uncertainty_draws == 1 or self.uncertainty_draws < 0 or not (
-                self.digitising_error >= 0):
-            raise OysterflowError("uncertainty_draws must be 0 (no intervals) or at least 2, "
-                                  "digitising_error >= 0")
 
     @property
     def fields(self) -> list[str]:
@@ -158,11 +148,9 @@ def outline_attributes(outlines, ids, settings: Settings, source="outlines"):
 
     Returns
     -------
-    attributes : dict of str -> ndarray
+    dict of str -> ndarray
         One value per row of ``ids``: ``feret_length`` (m) and, as asked,
         ``overlap``, ``convexity``, ``complete``.
-    polygons : ndarray of shapely.Polygon
-        The outline of each row (None where the id has none).
     """
     from oysterflow.evaluate import match
 
@@ -188,7 +176,7 @@ def outline_attributes(outlines, ids, settings: Settings, source="outlines"):
         except ValueError as exc:
             raise OysterflowError(str(exc)) from None
         out["complete"] = np.where(found, complete[at], True)
-    return out, polygons
+    return out
 
 
 def merge(table, geometry, attributes, threshold: float = metrics.CURVED_THRESHOLD):
@@ -228,23 +216,22 @@ def merge(table, geometry, attributes, threshold: float = metrics.CURVED_THRESHO
     return columns, geometry
 
 
-def intervals(columns, polygons, settings: Settings, params=None) -> dict:
-    """The length intervals and qa_score of every row (NaN where a length is).
-
-    ``polygons`` are the rows' outlines in the order of ``columns``; ``params``
-    the central line's settings of the tile jobs (the outlines are redrawn and
-    their lines recomputed, :func:`oysterflow.uncertainty.length_spread`).
-    """
+def intervals(columns) -> dict:
+    """The length intervals and qa_score of every row (NaN where a length is),
+    from the rows' ``length_spread`` (:func:`oysterflow.uncertainty.intervals`)."""
+    spread = columns["length_spread"]
+    if spread.null_count:
+        raise OysterflowError(f"{spread.null_count} shell(s) come from tile tables without "
+                              "length_spread: the tiles were run with different "
+                              "uncertainty_draws; run them again with the same settings")
     ok = np.asarray(columns["status"]).astype(str) == "ok"
-    spread = np.full(len(ok), np.nan)
-    spread[ok] = uncertainty.length_spread(polygons[ok], params, settings.uncertainty_draws,
-                                           settings.digitising_error)["spread"]
     l2 = np.where(ok, np.asarray(columns["length_2d"], dtype=float), np.nan)
-    return uncertainty.intervals(l2, np.asarray(columns["length_3d"], dtype=float), spread)
+    return uncertainty.intervals(l2, np.asarray(columns["length_3d"], dtype=float),
+                                 np.asarray(spread, dtype=float))
 
 
 def shells_table(table, geometry, settings: Settings = Settings(), outlines=None,
-                 params=None, source="outlines"):
+                 source="outlines"):
     """The reef-wide shells table from the concatenated tile tables.
 
     Parameters
@@ -254,28 +241,28 @@ def shells_table(table, geometry, settings: Settings = Settings(), outlines=None
     settings : Settings
     outlines : oysterflow.outlines.Outlines, optional
         The outline file, read with ``keep_fields=settings.fields``: every
-        outline must then have exactly one row, and the attributes, the Feret
-        length and the intervals come from it.
-    params : oysterflow.centerline.Params, optional
-        The tile jobs' central line settings, for the intervals.
+        outline must then have exactly one row, and the attributes and the
+        Feret length come from it.
     source : str
         Names the outline file in errors.
 
     Returns
     -------
     columns : dict of str -> array
+        With the length intervals and ``qa_score`` when the tile tables have
+        ``length_spread`` (tiles run with ``uncertainty_draws`` >= 2).
     geometry : ndarray
         In shell_id order.
     """
     if settings.fields and outlines is None:
         raise OysterflowError("the overlap, convexity and complete fields need the outlines")
     ids = table.column("shell_id").to_numpy(zero_copy_only=False)
-    attributes, polygons = ({}, None) if outlines is None else outline_attributes(
-        outlines, ids, settings, source)
+    attributes = {} if outlines is None else outline_attributes(outlines, ids, settings,
+                                                                source)
     check_complete(ids, None if outlines is None else outlines.ids)
     columns, geometry = merge(table, geometry, attributes, settings.curved_threshold)
-    if polygons is not None and settings.uncertainty_draws >= 2:
-        columns.update(intervals(columns, polygons[sort_order(ids)], settings, params))
+    if "length_spread" in columns:
+        columns.update(intervals(columns))
     return columns, geometry
 
 

@@ -3,7 +3,9 @@
 ``oysterflow tile`` runs the whole job in one process; ``oysterflow clip``
 then ``oysterflow lift`` run it in two steps, through the clipped points
 file (:data:`CLIP_META`), and give the same table. The table has one row per
-outline of the tile, failed ones included (docs/architecture.md).
+outline of the tile, failed ones included (docs/architecture.md), and the
+``length_spread`` of its ok shells, from which the merge makes the length
+intervals (:mod:`oysterflow.uncertainty`).
 """
 
 from __future__ import annotations
@@ -87,6 +89,42 @@ def tile_table(tile, outlines, rows, lines2d, lifted):
         columns[name] = values[rows]
     geometry = np.where(failed, None, lifted["geometry"])
     return columns, geometry
+
+
+def length_spread(polygons, status, params=None, redrawing=None) -> dict:
+    """The ``length_spread`` column of a tile table: how each ok shell's 2D length
+    moves when its outline is redrawn (m, NaN for failed shells), or no column
+    with ``uncertainty_draws`` 0.
+
+    Parameters
+    ----------
+    polygons : array of shapely.Polygon
+        The tile's outlines, in the table's order.
+    status : array of str
+        The table's ``status``: only ``ok`` shells are redrawn.
+    params : oysterflow.centerline.Params, optional
+        The central line's settings of the tile's own lines.
+    redrawing : oysterflow.uncertainty.Redrawing, optional
+
+    Examples
+    --------
+    >>> import shapely
+    >>> box = shapely.box(0, 0, 0.3, 0.1).segmentize(0.005)
+    >>> out = length_spread([box, box], np.array(["ok", "failed:no_points"]))
+    >>> bool(out["length_spread"][0] < 0.01), bool(np.isnan(out["length_spread"][1]))
+    (True, True)
+    """
+    from oysterflow import uncertainty
+
+    redrawing = redrawing or uncertainty.Redrawing()
+    if redrawing.uncertainty_draws < 2:
+        return {}
+    ok = np.asarray(status).astype(str) == "ok"
+    spread = np.full(len(ok), np.nan)
+    spread[ok] = uncertainty.length_spread(np.asarray(polygons, dtype=object)[ok], params,
+                                           redrawing.uncertainty_draws,
+                                           redrawing.digitising_error)["spread"]
+    return {"length_spread": spread}
 
 
 def read_lines(path, ids):

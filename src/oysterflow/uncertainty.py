@@ -4,7 +4,7 @@ The paper gives one length per shell. How far to trust it depends on the
 shell: an outline whose end rules nearly tie (a broad hinge, a corner of the
 distal margin) can give a central line a few centimetres longer or shorter
 for a digitising error of one orthophoto pixel (0.5 mm in the paper). Here
-each outline is perturbed ``draws`` times, as a hand could have drawn it
+each outline is perturbed ``uncertainty_draws`` times, as a hand could have drawn it
 (each vertex moved by a smooth wobble of ``digitising_error`` m, the ring
 started at another vertex, so that the resampling to ``max_points`` takes
 another phase), and the 2D central line recomputed with the public
@@ -21,6 +21,12 @@ constants calibrated on generated reefs with a known truth:
   point of their own, the tips), and a share of the relief, since the
   lift errs more on strongly curved and arched shells.
 
+The redrawing runs in the tile jobs (:func:`length_spread`, each ok shell's
+``length_spread`` column of the tile table), the combination in the merge
+(:func:`intervals`). Each outline's redrawings are seeded by the draw and
+the outline's own coordinates, never by its row in a table, so a shell's
+spread is the same in any tile and in any reef.
+
 The interval is ``length ± 1.96 sd``. The constants were fitted on one
 generated reef (300 shells at 20 points/cm², 0.5 mm scan noise, seed 42)
 for 95 % coverage at the narrowest median width;
@@ -36,9 +42,12 @@ Lengths are metres.
 from __future__ import annotations
 
 import zlib
+from dataclasses import dataclass
 
 import numpy as np
 import shapely
+
+from oysterflow.errors import OysterflowError
 
 DIGITISING_ERROR = 0.0005  # m: one pixel of the paper's orthophoto
 DRAWS = 4  # perturbed outlines per shell
@@ -49,6 +58,36 @@ REL_2D = 0.002
 REL_3D = 0.0005
 RESIDUAL_3D = 0.06
 WOBBLE = 0.004  # m, correlation length of a hand's wobble along the outline
+
+
+@dataclass(frozen=True)
+class Redrawing:
+    """How the tile jobs redraw the outlines for the length intervals: the keys
+    ``digitising_error`` and ``uncertainty_draws`` of the workflow config's
+    ``metrics:`` section, and the options of ``oysterflow tile`` and
+    ``oysterflow lift`` of the same names.
+
+    Attributes
+    ----------
+    digitising_error : float
+        Std of the outlines' digitising error, m (one 0.5 mm orthophoto pixel).
+    uncertainty_draws : int
+        Redrawn outlines per shell for the length intervals (0: none).
+
+    Examples
+    --------
+    >>> Redrawing(uncertainty_draws=0).uncertainty_draws
+    0
+    """
+
+    digitising_error: float = DIGITISING_ERROR
+    uncertainty_draws: int = DRAWS
+
+    def __post_init__(self):
+        if self.uncertainty_draws == 1 or self.uncertainty_draws < 0 or not (
+                self.digitising_error >= 0):
+            raise OysterflowError("uncertainty_draws must be 0 (no intervals) or at least 2, "
+                                  "digitising_error >= 0")
 
 
 def perturb(polygons, digitising_error: float = DIGITISING_ERROR, seed: int = 0):
@@ -182,7 +221,8 @@ def intervals(length_2d, length_3d, spread) -> dict:
     ----------
     length_2d, length_3d : array of float, m
     spread : array of float
-        :func:`length_spread`'s ``spread``, m (NaN counts as 0).
+        :func:`length_spread`'s ``spread`` (the tile table's ``length_spread``),
+        m (NaN counts as 0).
 
     Returns
     -------

@@ -210,6 +210,8 @@ def tiles(wildcards=None):
 
 # The settings a tile's table depends on, by value (a reformatted flag re-runs nothing).
 TILE_SETTINGS = ("layer", "id_field", "points_crs", "centerline", "cleaning", "lift")
+# The tile job's metrics keys: the bed ring, oysterflow.uncertainty.Redrawing.
+TILE_METRICS = ("bed_ring_width", "digitising_error", "uncertainty_draws")
 
 
 @cache
@@ -217,7 +219,9 @@ def _tile_inputs_digest():
     from oysterflow import rebuild
 
     settings = {k: config[k] for k in TILE_SETTINGS}
-    settings["bed_ring_width"] = config["metrics"]["bed_ring_width"]  # the tile job's bed fit
+    # the tile job's metrics keys: the bed fit and the redrawn outlines
+    for key in TILE_METRICS:
+        settings[key] = config["metrics"].get(key)
     settings = rebuild.settings_digest(settings)
     return rebuild.cloud_digest(POINTS), settings
 
@@ -282,18 +286,10 @@ def tile_tables(wildcards):
     return [f"{TILES_DIR}/{tile}/{tile_digest(tile)}.parquet" for tile in tiles(wildcards)]
 
 
-# The merge's settings (oysterflow.reef.Settings): the metrics keys but the tile job's
-# bed_ring_width.
+# The merge's settings (oysterflow.reef.Settings): the metrics keys but the tile job's.
 MERGE_SETTINGS = [
     f"metrics.{key}"
-    for key in (
-        "overlap_field",
-        "convexity_field",
-        "complete_field",
-        "curved_threshold",
-        "digitising_error",
-        "uncertainty_draws",
-    )
+    for key in ("overlap_field", "convexity_field", "complete_field", "curved_threshold")
 ]
 
 

@@ -20,7 +20,6 @@ rule merge:
     params:
         outline_options=setting_flags("layer", "id_field"),
         metric_options=setting_flags(*MERGE_SETTINGS),
-        centerline_options=setting_flags("centerline"),  # the intervals redraw the 2D lines
     log:
         "logs/merge.log",
     threads: 1
@@ -32,7 +31,7 @@ rule merge:
     shell:
         "oysterflow merge {input.tables} -o {output.shells} --summary {output.summary}"
         " --outlines {input.outlines} {params.outline_options} {params.metric_options}"
-        " {params.centerline_options} > {log} 2>&1"
+        " > {log} 2>&1"
 
 
 rule evaluate:

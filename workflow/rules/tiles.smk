@@ -51,8 +51,8 @@ rule tile:
         outline_options=setting_flags("layer", "id_field"),
         centerline_options=setting_flags("centerline"),
         cleaning_options=setting_flags("cleaning"),
-        # and the ring of the bed fit
-        lift_options=setting_flags("lift", "metrics.bed_ring_width"),
+        # and the ring of the bed fit and the redrawn outlines of the length intervals
+        lift_options=setting_flags("lift", *(f"metrics.{key}" for key in TILE_METRICS)),
         crs_options=setting_flags("points_crs"),
     log:
         "logs/tile/{tile}/{digest}.log",

@@ -240,12 +240,12 @@ properties:
       digitising_error:
         type: number
         minimum: 0
-        description: std of the outlines' digitising error for the length intervals, m
+        description: std of the outlines' digitising error for the length intervals, m (tile job)
       uncertainty_draws:
         type: integer
         minimum: 0
         not: {const: 1}
-        description: redrawn outlines per shell for the length intervals (0 = none, else >= 2)
+        description: redrawn outlines per shell for the length intervals (0 = none, else >= 2; tile job)
   evaluation:
     type: object
     additionalProperties: false

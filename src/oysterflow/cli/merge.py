@@ -2,13 +2,15 @@
 
 Merges the per-tile tables into the reef-wide shells table and writes it with
 the reef summary CSV (:mod:`oysterflow.reef`). The options are the fields of
-:class:`oysterflow.reef.Settings`, the ``metrics:`` keys of the workflow config.
+:class:`oysterflow.reef.Settings`, the ``metrics:`` keys of the workflow config
+but the tile job's (``bed_ring_width``, ``digitising_error``,
+``uncertainty_draws``). The length intervals combine the tile tables'
+``length_spread``: the merge redraws no outline.
 """
 
 from __future__ import annotations
 
 from oysterflow import reef
-from oysterflow.centerline import Params
 from oysterflow.cli import options
 from oysterflow.errors import OysterflowError
 
@@ -22,9 +24,6 @@ def add_arguments(parser):
                         "overlap/convexity fields are taken from it")
     options.add_outline_options(parser, "--outlines")
     options.add_settings(parser, reef.Settings, "reef (config section metrics)")
-    # the intervals redraw the outlines with the tile jobs' central line settings
-    options.add_settings(parser, Params, "central line of the redrawn outlines (config "
-                         "section centerline)")
 
 
 def run(args):
@@ -43,7 +42,7 @@ def run(args):
         outlines = read_outlines(args.outlines, args.layer, args.id_field,
                                  keep_fields=settings.fields)
     columns, geometry = reef.shells_table(table, geometry, settings, outlines,
-                                          options.settings(args, Params), source=args.outlines)
+                                          source=args.outlines)
     geoparquet.write(args.output, columns, geometry, crs)
     rows = reef.summary(columns)
     write_csv(args.summary, rows)
