@@ -263,19 +263,22 @@ def test_the_redrawing_settings_rerun_every_tile_and_the_merge_redraws_nothing(c
     workdir = tmp_path / "redrawn"
     shutil.copytree(clean_run, workdir, symlinks=True)
     n_tiles = pq.read_metadata(clean_run / "results" / "tiles.parquet").num_rows
+    config = tmp_path / "config.yaml"
     for key, value in (("uncertainty_draws", 3), ("digitising_error", 0.001)):
-        dry = snakemake(workdir, "-n", "-p", "--config", f"metrics={{{key}: {value}}}").stdout
+        config.write_text(TEST_CONFIG.read_text() + f"metrics:\n  {key}: {value}\n")
+        dry = snakemake(workdir, "-n", "-p", config=config).stdout
         counts = job_counts(dry)
         assert counts["tile"] == n_tiles and counts["merge"] == 1
         assert "partition" not in counts and "tiles" not in counts
         flag = f"--{key.replace('_', '-')} {value}"
-        tile_cmds = re.findall(r"^\s*OMP_NUM_THREADS=\S+ oysterflow tile .*$", dry, re.M)
-        merge_cmd = re.search(r"^\s*oysterflow merge .*$", dry, re.M)[0]
+        tile_cmds = re.findall(r"^Shell command: OMP_NUM_THREADS=\S+ oysterflow tile .*$", dry,
+                               re.M)
+        merge_cmd = re.search(r"^Shell command: oysterflow merge .*$", dry, re.M)[0]
         assert len(tile_cmds) == n_tiles and all(flag in c for c in tile_cmds)
         assert "--uncertainty-draws" not in merge_cmd and "--digitising-error" not in merge_cmd
     # a merge setting runs the merge and what follows, no tile
-    counts = job_counts(snakemake(workdir, "-n", "--config",
-                                  "metrics={curved_threshold: 0.3}").stdout)
+    config.write_text(TEST_CONFIG.read_text() + "metrics:\n  curved_threshold: 0.3\n")
+    counts = job_counts(snakemake(workdir, "-n", config=config).stdout)
     assert "tile" not in counts and counts["merge"] == 1
 
 
