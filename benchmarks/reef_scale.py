@@ -209,6 +209,15 @@ def tile_startup_cpu(repeat: int = 3) -> float:
     return float(np.median(cpu))
 
 
+def slurm_plugin_wait() -> float:
+    """Wall time of importing the SLURM executor plugin, which every ``snakemake``
+    call does: about 9 s where the SLURM client is installed and slurmctld is down."""
+    t0 = time.perf_counter()
+    subprocess.run([str(PYTHON), "-c", "import snakemake_executor_plugin_slurm"],
+                   capture_output=True)
+    return time.perf_counter() - t0
+
+
 def run_workflow(workdir: Path, config: Path):
     """``snakemake --cores 2`` in ``workdir``: (wall s, stdout+stderr, sampler)."""
     sampler = JobSampler()
@@ -307,6 +316,8 @@ def bench(name: str, n_shells: int, area: float, density: float, work: Path,
           f"load average before the run {load:.1f}")
     print(f"  bare decode: {decode:.1f} s ({n_points / decode / 1e6:.1f} M points/s), "
           f"{decode_cpu:.1f} CPU-s")
+    print(f"  each snakemake call imports the SLURM executor plugin: {slurm_plugin_wait():.1f} s "
+          "(about 9 s while slurmctld is down: start it with .ci/slurm-up.sh)")
     run_dir = work / f"run-{name}"
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir()
