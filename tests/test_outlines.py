@@ -11,7 +11,7 @@ import shapely
 
 from oysterflow import geoparquet, synth
 from oysterflow.errors import OysterflowError
-from oysterflow.outlines import read_outlines, validate, write_vector
+from oysterflow.outlines import polygons_from_wkb, read_outlines, validate, write_vector
 
 CRS = "EPSG:25833"
 
@@ -234,3 +234,45 @@ def test_the_command_table_does_not_depend_on_threads_or_batches(hostile, tmp_pa
             assert np.array_equal(other[key], small[key], equal_nan=one[key].dtype.kind == "f"), key
         assert all(a is b is None or shapely.equals_exact(a, b, 0)
                    for a, b in zip(other_lines, small_lines, strict=True))
+
+
+def _wkb_cases():
+    good = synth.shell(center=(500000, 5300000), n_vertices=120).outline
+    ring = [(0, 0), (0.3, 0), (0.3, 0.1), (0, 0.1), (0, 0)]
+    return [
+        good,
+        good.reverse(),
+        shapely.Polygon(ring, [[(0.1, 0.02), (0.2, 0.02), (0.2, 0.05)]]),  # a hole
+        shapely.MultiPolygon([good, shapely.box(0, 0, 0.01, 0.01)]),
+        shapely.Polygon([(x, y, 1.0) for x, y in ring]),  # 3D
+        shapely.Polygon(),
+        shapely.Polygon([(0, 0), (1, 0), (1, np.nan), (0, 1)]),
+        shapely.Polygon([(0, 0), (1, 0), (0, 0)]),  # 3 points: from_wkb takes it
+        shapely.Point(1, 2),
+        None,
+    ]
+
+
+@pytest.mark.parametrize("byte_order", ["little", "big"])
+def test_polygons_from_wkb_equals_shapely_from_wkb(byte_order):
+    cases = _wkb_cases()
+    wkb = shapely.to_wkb(np.array(cases * 2, dtype=object), flavor="iso",
+                         byte_order=1 if byte_order == "little" else 0)
+    ours, theirs = polygons_from_wkb(wkb), shapely.from_wkb(wkb)
+    assert [g is None for g in ours] == [g is None for g in theirs]
+    present = ~shapely.is_missing(theirs)
+    assert (shapely.get_type_id(ours[present]) == shapely.get_type_id(theirs[present])).all()
+    assert (shapely.has_z(ours[present]) == shapely.has_z(theirs[present])).all()
+    for a, b in zip(ours[present], theirs[present], strict=True):
+        assert np.array_equal(shapely.get_coordinates(a, include_z=True),
+                              shapely.get_coordinates(b, include_z=True), equal_nan=True)
+        assert shapely.get_num_interior_rings(a) == shapely.get_num_interior_rings(b)
+
+
+def test_polygons_from_wkb_refuses_an_open_ring_as_from_wkb_does():
+    open_ring = bytes.fromhex("01" "03000000" "01000000" "03000000") + np.array(
+        [0, 0, 1, 0, 1, 1], dtype="<f8").tobytes()
+    with pytest.raises(shapely.errors.GEOSException, match="closed"):
+        shapely.from_wkb([open_ring])
+    with pytest.raises(shapely.errors.GEOSException, match="closed"):
+        polygons_from_wkb(np.array([open_ring], dtype=object))

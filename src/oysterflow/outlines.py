@@ -146,7 +146,7 @@ def validated(features, rows) -> Outlines:
     ``rows`` (an index or slice): parsed and validated (:func:`validate`) feature
     by feature, so that any split into ranges gives the same outlines."""
     geometry = features["geometry"][rows]
-    polygons, status, flags = validate(shapely.from_wkb(geometry) if features["wkb"]
+    polygons, status, flags = validate(polygons_from_wkb(geometry) if features["wkb"]
                                        else geometry)
     return Outlines(
         ids=features["ids"][rows],
@@ -157,6 +157,61 @@ def validated(features, rows) -> Outlines:
         crs=features["crs"],
         id_field=features["id_field"],
     )
+
+
+# ISO WKB of a 2D polygon of one ring: byte order 1 (little-endian), type 3,
+# one ring, its point count, then the points as pairs of float64
+_WKB_HEADER = 13
+
+
+def polygons_from_wkb(wkb):
+    """``shapely.from_wkb(wkb)``, for an array of WKB items (None allowed),
+    with the common case taken apart by numpy: the points of 2D single-ring
+    polygons (little-endian, closed) are cut from their WKB and the polygons
+    built by :func:`shapely.from_ragged_array`, which runs without Python's
+    lock (shapely's WKB reader holds it: reading would then not share the
+    threads). Any other item goes to :func:`shapely.from_wkb`. Both give the
+    same geometries, coordinate for coordinate.
+
+    Examples
+    --------
+    >>> ring = shapely.Polygon([(0, 0), (2, 0), (2, 1), (0, 0)])
+    >>> wkb = np.array([shapely.to_wkb(ring), None], dtype=object)
+    >>> polygons_from_wkb(wkb)[0].area, polygons_from_wkb(wkb)[1]
+    (1.0, None)
+    """
+    wkb = np.asarray(wkb, dtype=object)
+    items = wkb.tolist()
+    sizes = np.fromiter((len(w) if isinstance(w, bytes) else 0 for w in items), np.int64,
+                        len(items))
+    whole = sizes >= _WKB_HEADER + 16
+    head = np.frombuffer(b"".join([w[:_WKB_HEADER] for w, ok in zip(items, whole.tolist(),
+                                                                     strict=True) if ok]),
+                         np.uint8).reshape(-1, _WKB_HEADER)
+    kind, n_rings, n_points = head[:, 1:].copy().view("<u4").T
+    simple = np.zeros(len(items), dtype=bool)
+    simple[whole] = ((head[:, 0] == 1) & (kind == 3) & (n_rings == 1)
+                     & (sizes[whole] == _WKB_HEADER + 16 * n_points.astype(np.int64)))
+    rows = np.flatnonzero(simple)
+    counts = (sizes[rows] - _WKB_HEADER) // 16
+    xy = (np.concatenate([np.frombuffer(items[i], "<f8", offset=_WKB_HEADER)
+                          for i in rows.tolist()]) if len(rows) else np.zeros(0)).reshape(-1, 2)
+    ends = np.cumsum(counts)
+    # from_ragged_array would close an open ring and refuse a short one:
+    # those go to from_wkb, and with them a ring whose first point is NaN
+    closed = (xy[ends - counts] == xy[ends - 1]).all(axis=1) & (counts >= 4)
+    if not closed.all():
+        xy = xy[np.repeat(closed, counts)]
+        rows, counts = rows[closed], counts[closed]
+    out = np.empty(len(items), dtype=object)
+    if len(rows):
+        out[rows] = shapely.from_ragged_array(shapely.GeometryType.POLYGON, xy,
+                                              (np.r_[0, np.cumsum(counts)],
+                                               np.arange(len(rows) + 1)))
+    rest = np.ones(len(items), dtype=bool)
+    rest[rows] = False
+    out[rest] = shapely.from_wkb(wkb[rest])
+    return out
 
 
 def read_features(path, layer=None, id_field=None, keep_fields=(), what="outlines", bbox=None,
