@@ -58,6 +58,8 @@ def test_cli_writes_one_row_per_feature(hostile, tmp_path):
     res = oysterflow("centerlines", hostile, "-o", out)
     assert res.returncode == 0, res.stderr
     assert "Traceback" not in res.stderr
+    # the summary line is flushed before the process ends at once (QUICK_EXIT)
+    assert "3/9 shells ok" in res.stderr and str(out) in res.stderr
     table, geometry, crs = geoparquet.read(out)
     assert table.column("shell_id").to_pylist() == list(range(1, 10))
     status = table.column("status").to_pylist()
@@ -133,6 +135,7 @@ def test_non_metric_crs_is_refused(tmp_path, crs, match):
         read_outlines(path)
     res = oysterflow("centerlines", path, "-o", tmp_path / "x.parquet")
     assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert match in res.stderr  # flushed before the command's quick exit
 
 
 def test_missing_file_and_layer(tmp_path):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import sys
 
 from oysterflow.errors import OysterflowError
@@ -58,22 +59,28 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    return _dispatch(argv)[0]
+
+
+def _dispatch(argv):
+    """Run the command of ``argv``; return its exit code and its module (None
+    when no command was given)."""
     argv = sys.argv[1:] if argv is None else argv
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(command)
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
-        return 2
+        return 2, None
     module = importlib.import_module(f"oysterflow.cli.{COMMANDS[args.command][0]}")
     try:
-        return module.run(args) or 0
+        return module.run(args) or 0, module
     except OysterflowError as exc:
         print(f"oysterflow {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return 2, module
     except KeyboardInterrupt:
         print(f"oysterflow {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return 130, module
 
 
 # The command never uses pandas, but pyogrio (through geopandas) and pyarrow (in
@@ -106,12 +113,20 @@ def entry_point() -> int:
     When the command is done, the objects left are frozen (:func:`gc.freeze`):
     the process is about to end, and the interpreter's last garbage
     collections need not walk every object of numpy, pyproj, pyarrow and GDAL's
-    bindings."""
+    bindings. A command whose module sets ``QUICK_EXIT = True`` (its files
+    are closed and renamed into place when ``run`` returns, and it leaves no
+    thread running) ends the process at once, after flushing the standard
+    streams: the interpreter would spend as long freeing every geometry and
+    module as some commands spend reading their input."""
     import gc
 
     hide_unused_imports()
-    code = main()
+    code, module = _dispatch(None)
     gc.freeze()
+    if getattr(module, "QUICK_EXIT", False):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     return code
 
 

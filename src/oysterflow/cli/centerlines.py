@@ -7,6 +7,9 @@ import time
 
 from oysterflow.cli import options
 
+# the output is renamed into place and every thread joined when run returns
+QUICK_EXIT = True
+
 
 def add_arguments(parser):
     from oysterflow.centerline import Params
