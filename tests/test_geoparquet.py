@@ -1,12 +1,16 @@
 """Arrow columns from numpy without pandas (geoparquet.arrow_column)."""
 
+import json
 import subprocess
 import sys
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
+import shapely
 
+from oysterflow import geoparquet, synth
 from oysterflow.geoparquet import arrow_column, arrow_table
 
 COLUMNS = {
@@ -44,3 +48,27 @@ def test_numbers_flags_and_text_load_no_pandas():
             "nan_as_null=True); print('pandas' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_writer_in_parts_writes_the_table_and_metadata_of_write(tmp_path):
+    s = synth.reef(7, seed=5)
+    columns = {"shell_id": s["shell_id"], "note": np.array(["a", None] * 3 + ["b"], dtype=object),
+               "x": np.linspace(0, 1, 7)}
+    geometry = np.array(list(s["true_line"][:5]) + [None, shapely.Point(1, 2)], dtype=object)
+    geoparquet.write(tmp_path / "whole.parquet", columns, geometry, crs="EPSG:25833")
+    with geoparquet.Writer(tmp_path / "parts.parquet", crs="EPSG:25833") as out:
+        for rows in (slice(0, 2), slice(2, 2), slice(2, 6), slice(6, 7)):
+            out.write({k: v[rows] for k, v in columns.items()}, geometry[rows])
+    whole, parts = (pq.read_table(tmp_path / f"{name}.parquet") for name in ("whole", "parts"))
+    assert parts.equals(whole) and parts.schema.metadata == whole.schema.metadata
+    geo = json.loads(parts.schema.metadata[b"geo"])["columns"]["geometry"]
+    assert geo["geometry_types"] == ["LineString", "Point"]
+    assert geo["bbox"] == list(shapely.total_bounds(geometry[~shapely.is_missing(geometry)]))
+    assert pq.ParquetFile(tmp_path / "parts.parquet").metadata.num_row_groups == 4
+
+
+def test_writer_leaves_nothing_when_its_block_fails(tmp_path):
+    with pytest.raises(RuntimeError), geoparquet.Writer(tmp_path / "t.parquet") as out:
+        out.write({"n": np.array([1])}, np.array([shapely.Point(0, 0)]))
+        raise RuntimeError("killed")
+    assert list(tmp_path.iterdir()) == []

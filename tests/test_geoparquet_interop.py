@@ -10,15 +10,21 @@ import shapely
 from oysterflow import geoparquet, synth
 
 
-@pytest.fixture(scope="module")
-def lines(tmp_path_factory):
+@pytest.fixture(scope="module", params=["write", "Writer"])
+def lines(tmp_path_factory, request):
     s = synth.reef(4, seed=3)
     z = [shapely.force_3d(line, 1.5) for line in s["true_line"]]
     z[2] = None  # a failed shell keeps its row without a geometry
     path = tmp_path_factory.mktemp("gp") / "shells.parquet"
-    geoparquet.write(path, {"shell_id": s["shell_id"],
-                            "status": np.array(["ok", "ok", "failed:no_points", "ok"])},
-                     np.array(z, dtype=object), crs="EPSG:25833")
+    columns = {"shell_id": s["shell_id"],
+               "status": np.array(["ok", "ok", "failed:no_points", "ok"])}
+    geometry = np.array(z, dtype=object)
+    if request.param == "write":
+        geoparquet.write(path, columns, geometry, crs="EPSG:25833")
+    else:  # in parts, as oysterflow centerlines writes
+        with geoparquet.Writer(path, crs="EPSG:25833") as out:
+            for rows in (slice(0, 3), slice(3, 4)):
+                out.write({k: v[rows] for k, v in columns.items()}, geometry[rows])
     return path, s
 
 

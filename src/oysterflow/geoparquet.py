@@ -70,23 +70,101 @@ def write(path, columns: dict, geometry, crs=None, geometry_column: str = "geome
         already (on threads of its own: shapely's WKB writer holds the GIL).
     """
     geometry = np.asarray(geometry, dtype=object)
+    table = _part_table(columns, geometry, wkb, geometry_column)
+    present = geometry[~shapely.is_missing(geometry)]
+    bbox = (shapely.total_bounds(present) if len(present) and not shapely.is_empty(present).all()
+            else None)
+    geo = _geo_metadata(geometry_column, _geometry_types(geometry), bbox, crs)
+    write_table(path, table.replace_schema_metadata({GEO_KEY: geo}))
+
+
+class Writer:
+    """A GeoParquet 1.1 file written part by part, each part a row group, so
+    that each part is encoded and compressed (pyarrow, without Python's lock)
+    while the next ones are still being made. The file is that of
+    :func:`write` of the parts concatenated (the same table, the same
+    metadata), renamed into place by :meth:`close` (or at the end of a
+    ``with`` block without error).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> path = Path(tempfile.mkdtemp()) / "parts.parquet"
+    >>> with Writer(path, crs=None) as out:
+    ...     out.write({"n": np.array([1])}, np.array([shapely.Point(0, 1)]))
+    ...     out.write({"n": np.array([2])}, np.array([None]))
+    >>> table, geometry, crs = read(path)
+    >>> table.column("n").to_pylist(), geometry[0].wkt, geometry[1], crs
+    ([1, 2], 'POINT (0 1)', None, None)
+    """
+
+    def __init__(self, path, crs=None, geometry_column: str = "geometry"):
+        from contextlib import ExitStack
+
+        self.crs, self.geometry_column = crs, geometry_column
+        self._stack = ExitStack()
+        self._tmp = self._stack.enter_context(atomic_path(path))
+        self._writer = None
+        self._kinds: set[str] = set()
+        self._bounds: list[np.ndarray] = []
+
+    def write(self, columns: dict, geometry, wkb=None) -> None:
+        """Append one part: ``columns``, ``geometry`` and ``wkb`` as in :func:`write`."""
+        geometry = np.asarray(geometry, dtype=object)
+        table = _part_table(columns, geometry, wkb, self.geometry_column)
+        if self._writer is None:
+            self._writer = pq.ParquetWriter(self._tmp, table.schema, compression="zstd",
+                                           store_schema=False)
+        self._writer.write_table(table)
+        self._kinds.update(_geometry_types(geometry))
+        present = geometry[~shapely.is_missing(geometry)]
+        if len(present) and not shapely.is_empty(present).all():
+            self._bounds.append(shapely.total_bounds(present))
+
+    def close(self) -> None:
+        """Write the metadata and rename the file into place (after one part
+        at least: the first part sets the columns)."""
+        if self._writer is None:
+            raise ValueError("a GeoParquet Writer needs one part at least")
+        bounds = np.array(self._bounds).reshape(-1, 4)
+        bbox = np.r_[bounds[:, :2].min(axis=0), bounds[:, 2:].max(axis=0)] if len(bounds) else None
+        self._writer.add_key_value_metadata({GEO_KEY: _geo_metadata(
+            self.geometry_column, sorted(self._kinds), bbox, self.crs)})
+        self._writer.close()
+        self._stack.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, value, traceback):
+        if kind is None:
+            self.close()
+        else:  # the temporary file is removed, nothing is renamed
+            if self._writer is not None:
+                self._writer.close()
+            self._stack.__exit__(kind, value, traceback)
+
+
+def _part_table(columns, geometry, wkb, geometry_column):
     arrays = {name: arrow_column(values) for name, values in columns.items()}
     if wkb is None:
         wkb = shapely.to_wkb(geometry, flavor="iso")
     arrays[geometry_column] = _variable_width(np.asarray(wkb, dtype=object).tolist(), binary=True)
-    table = pa.table(arrays)
-    present = geometry[~shapely.is_missing(geometry)]
+    return pa.table(arrays)
+
+
+def _geo_metadata(geometry_column, geometry_types, bbox, crs) -> bytes:
+    """The ``geo`` metadata of a file of one geometry column."""
     column_meta = {
         "encoding": "WKB",
-        "geometry_types": _geometry_types(geometry),
+        "geometry_types": list(geometry_types),
         "crs": crs_to_projjson(crs),
     }
-    if len(present) and not shapely.is_empty(present).all():
-        column_meta["bbox"] = [float(v) for v in shapely.total_bounds(present)]
+    if bbox is not None:
+        column_meta["bbox"] = [float(v) for v in bbox]
     geo = {"version": "1.1.0", "primary_column": geometry_column,
            "columns": {geometry_column: column_meta}}
-    table = table.replace_schema_metadata({GEO_KEY: json.dumps(geo).encode()})
-    write_table(path, table)
+    return json.dumps(geo).encode()
 
 
 def write_table(path, table: pa.Table) -> None:

@@ -27,14 +27,16 @@ def add_arguments(parser):
                          "paper's defaults, docs/centerline.md)")
 
 
-def centerline_table(features, params, progress=None, threads=1, batch_size=1000):
+def centerline_table(features, params, progress=None, threads=1, batch_size=1000, part=None):
     """The 2D central line table of outline features, one row per feature.
 
     ``features`` come from :func:`oysterflow.outlines.read_outline_features`.
     Each batch of ``batch_size`` features is parsed, validated and measured,
     and its lines encoded as WKB, on one of ``threads`` threads, so that of
-    the steps in between only GDAL's read and the Parquet write run alone;
-    the batches are cut the same way for any thread count, and each feature's
+    the steps in between only GDAL's read runs alone; ``part(columns,
+    geometry, wkb)``, where given, is called with each batch's rows in
+    order as they come (to write them while the next batches run). The
+    batches are cut the same way for any thread count, and each feature's
     row depends on that feature only.
 
     Returns
@@ -71,9 +73,11 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
 
     parts, done = [], 0
     with ThreadPoolExecutor(max(1, min(threads, len(batches)))) as pool:
-        for part in (pool.map if threads > 1 else map)(measure, batches or [slice(0, 0)]):
-            parts.append(part)
-            done += len(part[1])
+        for rows in (pool.map if threads > 1 else map)(measure, batches or [slice(0, 0)]):
+            parts.append(rows)
+            if part is not None:
+                part(*rows)
+            done += len(rows[1])
             if progress is not None:
                 progress(done, n)
     columns = {key: np.concatenate([p[0][key] for p in parts]) for key in parts[0][0]}
@@ -81,6 +85,7 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
 
 
 def run(args):
+    import contextlib
     import importlib
     import threading
 
@@ -104,14 +109,23 @@ def run(args):
     if not args.quiet and n > 5000:
         def progress(done, total):
             print(f"centerlines: {done}/{total} shells", file=sys.stderr)
-    # the writer's imports (pyarrow) load while the batches run
-    writer = threading.Thread(target=importlib.import_module, args=("oysterflow.geoparquet",))
-    writer.start()
-    columns, geometry, wkb = centerline_table(features, params, progress, threads)
-    writer.join()
-    from oysterflow import geoparquet
+    # the writer's imports (pyarrow) load while the first batch runs, and
+    # each batch is written while the next ones run
+    importer = threading.Thread(target=importlib.import_module, args=("oysterflow.geoparquet",))
+    importer.start()
+    writer = []  # made when the first batch is done
 
-    geoparquet.write(args.output, columns, geometry, crs=features["crs"], wkb=wkb)
+    def write(columns, geometry, wkb):
+        if not writer:
+            importer.join()
+            from oysterflow import geoparquet
+
+            writer.append(stack.enter_context(geoparquet.Writer(args.output,
+                                                                crs=features["crs"])))
+        writer[0].write(columns, geometry, wkb)
+
+    with contextlib.ExitStack() as stack:
+        columns = centerline_table(features, params, progress, threads, part=write)[0]
     if not args.quiet:
         n_ok = int((columns["status"] == "ok").sum())
         print(f"centerlines: {n_ok}/{n} shells ok, "
