@@ -133,9 +133,20 @@ def test_non_metric_crs_is_refused(tmp_path, crs, match):
     write_vector(path, [shapely.box(0, 0, 0.001, 0.0005)], {"shell_id": np.array([1])}, crs=crs)
     with pytest.raises(OysterflowError, match=match):
         read_outlines(path)
-    res = oysterflow("centerlines", path, "-o", tmp_path / "x.parquet")
-    assert res.returncode == 2 and "Traceback" not in res.stderr
-    assert match in res.stderr  # flushed before the command's quick exit
+    for threads in (1, 2):  # on two, the CRS is checked while the batches run
+        res = oysterflow("centerlines", path, "-o", tmp_path / "x.parquet", "--threads", threads)
+        assert res.returncode == 2 and "Traceback" not in res.stderr
+        assert match in res.stderr  # flushed before the command's quick exit
+        assert [p.name for p in tmp_path.iterdir()] == ["lonlat.gpkg"]  # nothing written
+
+
+def test_many_outlines_in_a_feet_crs_are_refused_with_nothing_written(tmp_path):
+    path = tmp_path / "feet.gpkg"
+    shells = synth.reef(30, seed=2)["outline"]
+    write_vector(path, np.repeat(shells, 100), {"shell_id": np.arange(3000)}, crs="EPSG:2227")
+    res = oysterflow("centerlines", path, "-o", tmp_path / "x.parquet", "--threads", 2)
+    assert res.returncode == 2 and "units" in res.stderr and "Traceback" not in res.stderr
+    assert [p.name for p in tmp_path.iterdir()] == ["feet.gpkg"]
 
 
 def test_missing_file_and_layer(tmp_path):

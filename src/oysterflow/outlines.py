@@ -117,7 +117,7 @@ def read_outlines(path, layer=None, id_field: str | None = None, keep_fields=(),
 
 
 def read_outline_features(path, layer=None, id_field: str | None = None, keep_fields=(),
-                          bbox=None) -> dict:
+                          bbox=None, crs_checked=True) -> dict:
     """The features of an outline file, checked at the layer level (ids, fields,
     CRS, a polygon layer) but not yet parsed nor validated: ``geometry`` holds
     WKB where the layer declares polygons. :func:`validated` turns any range of
@@ -125,7 +125,10 @@ def read_outline_features(path, layer=None, id_field: str | None = None, keep_fi
     work that follows (shapely's WKB parser holds the GIL, its validity test
     does not).
 
-    Parameters and errors are those of :func:`read_outlines`.
+    Parameters and errors are those of :func:`read_outlines`; with
+    ``crs_checked=False``, ``crs`` is the layer's CRS as the file gives it,
+    to be passed to :func:`check_crs` by the caller (which imports pyproj:
+    the caller may do so while other work runs).
 
     Returns
     -------
@@ -133,7 +136,8 @@ def read_outline_features(path, layer=None, id_field: str | None = None, keep_fi
         As :func:`read_features`, and ``wkb`` (bool): whether ``geometry``
         still holds WKB.
     """
-    features = read_features(path, layer, id_field, keep_fields, bbox=bbox, parse=False)
+    features = read_features(path, layer, id_field, keep_fields, bbox=bbox, parse=False,
+                             crs_checked=crs_checked)
     if features["wkb"] and "polygon" not in (features["meta"].get("geometry_type") or "").lower():
         features["geometry"], features["wkb"] = shapely.from_wkb(features["geometry"]), False
     if not features["wkb"]:
@@ -215,7 +219,7 @@ def polygons_from_wkb(wkb):
 
 
 def read_features(path, layer=None, id_field=None, keep_fields=(), what="outlines", bbox=None,
-                  parse=True):
+                  parse=True, crs_checked=True):
     """Read the features of a vector file with their ids, checked for
     uniqueness, the fields asked for and the (metric) CRS.
 
@@ -224,8 +228,9 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
     dict
         ``ids``, ``id_field``, ``geometry`` (shapely array; with
         ``parse=False``, WKB where the file is read by GDAL), ``wkb``
-        (whether it is WKB), ``attributes``, ``crs`` and ``meta`` (pyogrio's
-        layer description).
+        (whether it is WKB), ``attributes``, ``crs`` (checked by
+        :func:`check_crs`; with ``crs_checked=False``, as the file gives it)
+        and ``meta`` (pyogrio's layer description).
     """
     path = Path(path)
     if not path.exists():
@@ -248,7 +253,7 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
         "geometry": geometry,
         "wkb": wkb,
         "attributes": {f: np.asarray(values[f]) for f in keep_fields},
-        "crs": check_crs(meta["crs"], what),
+        "crs": check_crs(meta["crs"], what) if crs_checked else meta["crs"],
         "meta": meta,
     }
 

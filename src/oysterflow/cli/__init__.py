@@ -10,6 +10,7 @@ imported, so start-up stays cheap.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import importlib.util
 import os
@@ -89,11 +90,15 @@ NEVER_IMPORTED = ("pandas", "geopandas")
 
 
 class _NeverImported:
-    """A meta path finder that makes importing :data:`NEVER_IMPORTED` fail, as if
-    they were not installed (pyogrio and pyarrow then go without them)."""
+    """A meta path finder that makes importing ``names`` (:data:`NEVER_IMPORTED`
+    by default) fail, as if they were not installed (pyogrio and pyarrow then
+    go without them)."""
+
+    def __init__(self, names=NEVER_IMPORTED):
+        self.names = names
 
     def find_spec(self, name, path=None, target=None):
-        if name.partition(".")[0] in NEVER_IMPORTED:
+        if name.partition(".")[0] in self.names:
             raise ModuleNotFoundError(f"{name} is not used by the oysterflow command",
                                       name=name)
         return None
@@ -101,8 +106,28 @@ class _NeverImported:
 
 def hide_unused_imports() -> None:
     """Make importing :data:`NEVER_IMPORTED` fail in this process, as the command does."""
-    if not any(isinstance(f, _NeverImported) for f in sys.meta_path):
+    if not own_process():
         sys.meta_path.insert(0, _NeverImported())
+
+
+def own_process() -> bool:
+    """Whether this process is the command's own (:func:`entry_point`), not
+    one that calls :func:`main` among other work."""
+    return any(type(f) is _NeverImported and f.names == NEVER_IMPORTED for f in sys.meta_path)
+
+
+@contextlib.contextmanager
+def imported_without(*names):
+    """Within the block, importing ``names`` fails as if they were not
+    installed (modules imported already stay): for a library that imports
+    optional packages it has no use for here, when the command imports them
+    itself later, while other work runs."""
+    finder = _NeverImported(names)
+    sys.meta_path.insert(0, finder)
+    try:
+        yield
+    finally:
+        sys.meta_path.remove(finder)
 
 
 def entry_point() -> int:

@@ -27,7 +27,8 @@ def add_arguments(parser):
                          "paper's defaults, docs/centerline.md)")
 
 
-def centerline_table(features, params, progress=None, threads=1, batch_size=1000, part=None):
+def centerline_table(features, params, progress=None, threads=1, batch_size=1000, part=None,
+                     meanwhile=None):
     """The 2D central line table of outline features, one row per feature.
 
     ``features`` come from :func:`oysterflow.outlines.read_outline_features`.
@@ -35,9 +36,12 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
     and its lines encoded as WKB, on one of ``threads`` threads, so that of
     the steps in between only GDAL's read runs alone; ``part(columns,
     geometry, wkb)``, where given, is called with each batch's rows in
-    order as they come (to write them while the next batches run). The
-    batches are cut the same way for any thread count, and each feature's
-    row depends on that feature only.
+    order as they come (to write them while the next batches run);
+    ``meanwhile()``, where given, is called once the batches are under way
+    on their threads (before the first batch, on one thread), and when it
+    raises, the batches not yet started are dropped. The batches are cut the
+    same way for any thread count, and each feature's row depends on that
+    feature only.
 
     Returns
     -------
@@ -73,7 +77,14 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
 
     parts, done = [], 0
     with ThreadPoolExecutor(max(1, min(threads, len(batches)))) as pool:
-        for rows in (pool.map if threads > 1 else map)(measure, batches or [slice(0, 0)]):
+        results = (pool.map if threads > 1 else map)(measure, batches or [slice(0, 0)])
+        if meanwhile is not None:
+            try:
+                meanwhile()
+            except BaseException:
+                pool.shutdown(cancel_futures=True)
+                raise
+        for rows in results:
             parts.append(rows)
             if part is not None:
                 part(*rows)
@@ -87,11 +98,11 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
 def run(args):
     import contextlib
     import importlib
-    import threading
 
+    from oysterflow import cli
     from oysterflow.centerline import Params
     from oysterflow.errors import OysterflowError
-    from oysterflow.outlines import read_outline_features
+    from oysterflow.outlines import check_crs, read_outline_features
     from oysterflow.tiling import available_cpus
 
     started = time.perf_counter()
@@ -99,8 +110,14 @@ def run(args):
     if args.threads is not None and args.threads < 1:
         raise OysterflowError("--threads must be at least 1")
     threads = args.threads or available_cpus()
+    if cli.own_process() and "pyogrio" not in sys.modules:
+        # pyogrio reads and writes without pyarrow and pyproj (only its Arrow
+        # and geopandas functions need them); they load below, while the
+        # batches run
+        with cli.imported_without("pyarrow", "pyproj"):
+            import pyogrio  # noqa: F401
     features = read_outline_features(args.outlines, layer=args.layer, id_field=args.id_field,
-                                     keep_fields=args.keep)
+                                     keep_fields=args.keep, crs_checked=False)
     n = len(features["ids"])
     if features["crs"] is None and not args.quiet:
         print(f"centerlines: warning: {args.outlines} has no CRS; coordinates are taken as metres",
@@ -109,23 +126,27 @@ def run(args):
     if not args.quiet and n > 5000:
         def progress(done, total):
             print(f"centerlines: {done}/{total} shells", file=sys.stderr)
-    # the writer's imports (pyarrow) load while the first batch runs, and
-    # each batch is written while the next ones run
-    importer = threading.Thread(target=importlib.import_module, args=("oysterflow.geoparquet",))
-    importer.start()
+    crs = []
+
+    def meanwhile():
+        # pyproj and pyarrow load, and a non-metric CRS is refused, while the
+        # first batches run (on one thread, before them); nothing is written
+        # before the CRS is checked
+        crs.append(check_crs(features["crs"]))
+        importlib.import_module("oysterflow.geoparquet")
+
     writer = []  # made when the first batch is done
 
     def write(columns, geometry, wkb):
         if not writer:
-            importer.join()
             from oysterflow import geoparquet
 
-            writer.append(stack.enter_context(geoparquet.Writer(args.output,
-                                                                crs=features["crs"])))
+            writer.append(stack.enter_context(geoparquet.Writer(args.output, crs=crs[0])))
         writer[0].write(columns, geometry, wkb)
 
     with contextlib.ExitStack() as stack:
-        columns = centerline_table(features, params, progress, threads, part=write)[0]
+        columns = centerline_table(features, params, progress, threads, part=write,
+                                   meanwhile=meanwhile)[0]
     if not args.quiet:
         n_ok = int((columns["status"] == "ok").sum())
         print(f"centerlines: {n_ok}/{n} shells ok, "
