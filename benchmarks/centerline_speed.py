@@ -10,6 +10,9 @@ Prints, in one run on the same generated outlines:
   (numpy's sort) on two threads against one, measured between the command's
   runs, and the load average before and after: on a shared machine the
   thread ratio means nothing unless that speed-up is near 2;
+- the fixed cost of the command: its wall time on the first 10 of the
+  outlines (interpreter start-up, imports, reading, writing, exit), best of
+  ``--repeat``, timed between the command's runs;
 - the targets' figures last, one line each (``TARGET ...``);
 - where pygeoops is installed (``pip install .[bench]``), ms per shell of
   ``pygeoops.centerline(extend=True, simplifytolerance=0)`` in process on a
@@ -85,7 +88,7 @@ def spare_cores(seconds=0.3):
 
 def cmd_of(gpkg, tmp, threads):
     return [sys.executable, "-m", "oysterflow", "centerlines", str(gpkg), "-o",
-            str(tmp / "lines.parquet"), "-q", "--threads", str(threads)]
+            str(tmp / f"{gpkg.stem}.parquet"), "-q", "--threads", str(threads)]
 
 
 def timed(fn):
@@ -121,8 +124,10 @@ def main():
     walls, theirs, spare = {1: [], args.threads: []}, [], []
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
-        gpkg = Path(tmp) / "outlines.gpkg"
+        gpkg, few = Path(tmp) / "outlines.gpkg", Path(tmp) / "few.gpkg"
         write_vector(gpkg, shells, {"shell_id": np.arange(1, len(shells) + 1)}, crs="EPSG:25833")
+        write_vector(few, shells[:10], {"shell_id": np.arange(1, 11)}, crs="EPSG:25833")
+        fixed = []
         # an installed package has its bytecode compiled: so does the first,
         # untimed, run here (where the environment keeps no bytecode)
         env["PYTHONPYCACHEPREFIX"] = str(Path(tmp) / "pycache")
@@ -134,6 +139,8 @@ def main():
                 walls[threads].append(timed(lambda c=cmd: subprocess.run(
                     c, check=True, env=env, capture_output=True)))
             spare.append(spare_cores())
+            fixed.append(timed(lambda: subprocess.run(cmd_of(few, Path(tmp), 1), check=True,
+                                                      env=env, capture_output=True)))
             if pygeoops is not None:
                 theirs.append(timed(lambda: [pygeoops.centerline(
                     s, extend=True, simplifytolerance=0) for s in sample]) / len(sample))
@@ -144,6 +151,8 @@ def main():
               f"{wall:.2f} s wall, {wall / len(shells) * 1e3:.3f} ms per shell, start-up, "
               f"reading and writing included (runs: "
               + ", ".join(f"{w:.2f}" for w in walls[threads]) + ")")
+    print(f"fixed cost: the command on 10 outlines, 1 thread: {min(fixed):.2f} s (runs: "
+          + ", ".join(f"{f:.2f}" for f in fixed) + ")")
     # runs were alternated: each pair saw about the same machine
     pairs = [a / b for a, b in zip(walls[1], walls[args.threads], strict=True)]
     print(f"machine: load average {load_before[0]:.1f} before, {load_after[0]:.1f} after; "
