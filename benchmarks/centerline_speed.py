@@ -14,6 +14,9 @@ Prints, in one run on the same generated outlines:
   outlines (interpreter start-up, imports, reading, writing, exit), best of
   ``--repeat``, timed between the command's runs;
 - the targets' figures last, one line each (``TARGET ...``);
+- with ``--baseline SRC``, the same command run from another source tree
+  (``PYTHONPATH=SRC``, e.g. ``/work/main/src``), alternated with this one's
+  runs, and the ratio of their best times on each thread count;
 - where pygeoops is installed (``pip install .[bench]``), ms per shell of
   ``pygeoops.centerline(extend=True, simplifytolerance=0)`` in process on a
   sample of the same shells, timed between the command's runs (best of
@@ -104,6 +107,8 @@ def main():
     ap.add_argument("--sample", type=int, default=300, help="outlines timed with pygeoops")
     ap.add_argument("--threads", type=int, default=2, help="threads of the second command run")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each timing (best kept)")
+    ap.add_argument("--baseline", metavar="SRC",
+                    help="also time the command of this source tree, alternated")
     args = ap.parse_args()
 
     shells = outlines(args.n, mix=args.mix)
@@ -122,6 +127,8 @@ def main():
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     walls, theirs, spare = {1: [], args.threads: []}, [], []
+    base = {threads: [] for threads in walls}
+    base_env = None if args.baseline is None else {**env, "PYTHONPATH": args.baseline}
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         gpkg, few = Path(tmp) / "outlines.gpkg", Path(tmp) / "few.gpkg"
@@ -131,13 +138,19 @@ def main():
         # an installed package has its bytecode compiled: so does the first,
         # untimed, run here (where the environment keeps no bytecode)
         env["PYTHONPYCACHEPREFIX"] = str(Path(tmp) / "pycache")
-        subprocess.run(cmd_of(gpkg, Path(tmp), 1), check=True, env=env, capture_output=True)
+        for first in (env, base_env):
+            if first is not None:
+                subprocess.run(cmd_of(gpkg, Path(tmp), 1), check=True, env=first,
+                               capture_output=True)
         for _ in range(args.repeat):
             # alternated, pygeoops too: the machine's speed drifts
             for threads in walls:
                 cmd = cmd_of(gpkg, Path(tmp), threads)
                 walls[threads].append(timed(lambda c=cmd: subprocess.run(
                     c, check=True, env=env, capture_output=True)))
+                if base_env is not None:
+                    base[threads].append(timed(lambda c=cmd: subprocess.run(
+                        c, check=True, env=base_env, capture_output=True)))
             spare.append(spare_cores())
             fixed.append(timed(lambda: subprocess.run(cmd_of(few, Path(tmp), 1), check=True,
                                                       env=env, capture_output=True)))
@@ -151,6 +164,10 @@ def main():
               f"{wall:.2f} s wall, {wall / len(shells) * 1e3:.3f} ms per shell, start-up, "
               f"reading and writing included (runs: "
               + ", ".join(f"{w:.2f}" for w in walls[threads]) + ")")
+    for threads, runs in base.items() if base_env is not None else ():
+        print(f"baseline {args.baseline} --threads {threads}: {min(runs):.2f} s wall (runs: "
+              + ", ".join(f"{w:.2f}" for w in runs) + f"); this tree / baseline, best against "
+              f"best: {best[threads] / min(runs):.3f}")
     print(f"fixed cost: the command on 10 outlines, 1 thread: {min(fixed):.2f} s (runs: "
           + ", ".join(f"{f:.2f}" for f in fixed) + ")")
     # runs were alternated: each pair saw about the same machine
