@@ -241,8 +241,18 @@ def test_the_command_table_does_not_depend_on_threads_or_batches(hostile, tmp_pa
         else:
             assert np.array_equal(small[key], one[key]), key
     for threads in (2, 3):
-        other, other_lines, _ = centerline_table(features, Params(), threads=threads,
-                                                 batch_size=7)
+        parts, calls = [], []
+        other, other_lines, _ = centerline_table(
+            features, Params(), threads=threads, batch_size=7,
+            part=lambda *rows, parts=parts: parts.append(rows),
+            meanwhile=lambda calls=calls, parts=parts: calls.append(len(parts)))
+        assert calls == [0]  # once, before the first part is handed over
+        # the parts come in order, one per batch of 7
+        assert [len(p[1]) for p in parts] == [7] * (len(geoms) // 7) + [len(geoms) % 7]
+        assert np.array_equal(np.concatenate([p[0]["shell_id"] for p in parts]),
+                              other["shell_id"])
+        assert list(np.concatenate([p[2] for p in parts])) == list(
+            shapely.to_wkb(other_lines, flavor="iso"))
         assert other.keys() == one.keys()
         for key in one:
             assert np.array_equal(other[key], small[key], equal_nan=one[key].dtype.kind == "f"), key
