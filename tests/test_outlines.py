@@ -11,7 +11,7 @@ import shapely
 
 from oysterflow import geoparquet, synth
 from oysterflow.errors import OysterflowError
-from oysterflow.outlines import read_outlines, validate, write_vector
+from oysterflow.outlines import polygons_from_wkb, read_outlines, validate, write_vector
 
 CRS = "EPSG:25833"
 
@@ -58,6 +58,8 @@ def test_cli_writes_one_row_per_feature(hostile, tmp_path):
     res = oysterflow("centerlines", hostile, "-o", out)
     assert res.returncode == 0, res.stderr
     assert "Traceback" not in res.stderr
+    # the summary line is flushed before the process ends at once (QUICK_EXIT)
+    assert "3/9 shells ok" in res.stderr and str(out) in res.stderr
     table, geometry, crs = geoparquet.read(out)
     assert table.column("shell_id").to_pylist() == list(range(1, 10))
     status = table.column("status").to_pylist()
@@ -131,8 +133,20 @@ def test_non_metric_crs_is_refused(tmp_path, crs, match):
     write_vector(path, [shapely.box(0, 0, 0.001, 0.0005)], {"shell_id": np.array([1])}, crs=crs)
     with pytest.raises(OysterflowError, match=match):
         read_outlines(path)
-    res = oysterflow("centerlines", path, "-o", tmp_path / "x.parquet")
-    assert res.returncode == 2 and "Traceback" not in res.stderr
+    for threads in (1, 2):  # on two, the CRS is checked while the batches run
+        res = oysterflow("centerlines", path, "-o", tmp_path / "x.parquet", "--threads", threads)
+        assert res.returncode == 2 and "Traceback" not in res.stderr
+        assert match in res.stderr  # flushed before the command's quick exit
+        assert [p.name for p in tmp_path.iterdir()] == ["lonlat.gpkg"]  # nothing written
+
+
+def test_many_outlines_in_a_feet_crs_are_refused_with_nothing_written(tmp_path):
+    path = tmp_path / "feet.gpkg"
+    shells = synth.reef(30, seed=2)["outline"]
+    write_vector(path, np.repeat(shells, 100), {"shell_id": np.arange(3000)}, crs="EPSG:2227")
+    res = oysterflow("centerlines", path, "-o", tmp_path / "x.parquet", "--threads", 2)
+    assert res.returncode == 2 and "units" in res.stderr and "Traceback" not in res.stderr
+    assert [p.name for p in tmp_path.iterdir()] == ["feet.gpkg"]
 
 
 def test_missing_file_and_layer(tmp_path):
@@ -227,10 +241,62 @@ def test_the_command_table_does_not_depend_on_threads_or_batches(hostile, tmp_pa
         else:
             assert np.array_equal(small[key], one[key]), key
     for threads in (2, 3):
-        other, other_lines, _ = centerline_table(features, Params(), threads=threads,
-                                                 batch_size=7)
+        parts, calls = [], []
+        other, other_lines, _ = centerline_table(
+            features, Params(), threads=threads, batch_size=7,
+            part=lambda *rows, parts=parts: parts.append(rows),
+            meanwhile=lambda calls=calls, parts=parts: calls.append(len(parts)))
+        assert calls == [0]  # once, before the first part is handed over
+        # the parts come in order, one per batch of 7
+        assert [len(p[1]) for p in parts] == [7] * (len(geoms) // 7) + [len(geoms) % 7]
+        assert np.array_equal(np.concatenate([p[0]["shell_id"] for p in parts]),
+                              other["shell_id"])
+        assert list(np.concatenate([p[2] for p in parts])) == list(
+            shapely.to_wkb(other_lines, flavor="iso"))
         assert other.keys() == one.keys()
         for key in one:
             assert np.array_equal(other[key], small[key], equal_nan=one[key].dtype.kind == "f"), key
         assert all(a is b is None or shapely.equals_exact(a, b, 0)
                    for a, b in zip(other_lines, small_lines, strict=True))
+
+
+def _wkb_cases():
+    good = synth.shell(center=(500000, 5300000), n_vertices=120).outline
+    ring = [(0, 0), (0.3, 0), (0.3, 0.1), (0, 0.1), (0, 0)]
+    return [
+        good,
+        good.reverse(),
+        shapely.Polygon(ring, [[(0.1, 0.02), (0.2, 0.02), (0.2, 0.05)]]),  # a hole
+        shapely.MultiPolygon([good, shapely.box(0, 0, 0.01, 0.01)]),
+        shapely.Polygon([(x, y, 1.0) for x, y in ring]),  # 3D
+        shapely.Polygon(),
+        shapely.Polygon([(0, 0), (1, 0), (1, np.nan), (0, 1)]),
+        shapely.Polygon([(0, 0), (1, 0), (0, 0)]),  # 3 points: from_wkb takes it
+        shapely.Point(1, 2),
+        None,
+    ]
+
+
+@pytest.mark.parametrize("byte_order", ["little", "big"])
+def test_polygons_from_wkb_equals_shapely_from_wkb(byte_order):
+    cases = _wkb_cases()
+    wkb = shapely.to_wkb(np.array(cases * 2, dtype=object), flavor="iso",
+                         byte_order=1 if byte_order == "little" else 0)
+    ours, theirs = polygons_from_wkb(wkb), shapely.from_wkb(wkb)
+    assert [g is None for g in ours] == [g is None for g in theirs]
+    present = ~shapely.is_missing(theirs)
+    assert (shapely.get_type_id(ours[present]) == shapely.get_type_id(theirs[present])).all()
+    assert (shapely.has_z(ours[present]) == shapely.has_z(theirs[present])).all()
+    for a, b in zip(ours[present], theirs[present], strict=True):
+        assert np.array_equal(shapely.get_coordinates(a, include_z=True),
+                              shapely.get_coordinates(b, include_z=True), equal_nan=True)
+        assert shapely.get_num_interior_rings(a) == shapely.get_num_interior_rings(b)
+
+
+def test_polygons_from_wkb_refuses_an_open_ring_as_from_wkb_does():
+    open_ring = bytes.fromhex("01" "03000000" "01000000" "03000000") + np.array(
+        [0, 0, 1, 0, 1, 1], dtype="<f8").tobytes()
+    with pytest.raises(shapely.errors.GEOSException, match="closed"):
+        shapely.from_wkb([open_ring])
+    with pytest.raises(shapely.errors.GEOSException, match="closed"):
+        polygons_from_wkb(np.array([open_ring], dtype=object))

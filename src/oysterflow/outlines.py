@@ -117,7 +117,7 @@ def read_outlines(path, layer=None, id_field: str | None = None, keep_fields=(),
 
 
 def read_outline_features(path, layer=None, id_field: str | None = None, keep_fields=(),
-                          bbox=None) -> dict:
+                          bbox=None, crs_checked=True) -> dict:
     """The features of an outline file, checked at the layer level (ids, fields,
     CRS, a polygon layer) but not yet parsed nor validated: ``geometry`` holds
     WKB where the layer declares polygons. :func:`validated` turns any range of
@@ -125,7 +125,10 @@ def read_outline_features(path, layer=None, id_field: str | None = None, keep_fi
     work that follows (shapely's WKB parser holds the GIL, its validity test
     does not).
 
-    Parameters and errors are those of :func:`read_outlines`.
+    Parameters and errors are those of :func:`read_outlines`; with
+    ``crs_checked=False``, ``crs`` is the layer's CRS as the file gives it,
+    to be passed to :func:`check_crs` by the caller (which imports pyproj:
+    the caller may do so while other work runs).
 
     Returns
     -------
@@ -133,7 +136,8 @@ def read_outline_features(path, layer=None, id_field: str | None = None, keep_fi
         As :func:`read_features`, and ``wkb`` (bool): whether ``geometry``
         still holds WKB.
     """
-    features = read_features(path, layer, id_field, keep_fields, bbox=bbox, parse=False)
+    features = read_features(path, layer, id_field, keep_fields, bbox=bbox, parse=False,
+                             crs_checked=crs_checked)
     if features["wkb"] and "polygon" not in (features["meta"].get("geometry_type") or "").lower():
         features["geometry"], features["wkb"] = shapely.from_wkb(features["geometry"]), False
     if not features["wkb"]:
@@ -146,7 +150,7 @@ def validated(features, rows) -> Outlines:
     ``rows`` (an index or slice): parsed and validated (:func:`validate`) feature
     by feature, so that any split into ranges gives the same outlines."""
     geometry = features["geometry"][rows]
-    polygons, status, flags = validate(shapely.from_wkb(geometry) if features["wkb"]
+    polygons, status, flags = validate(polygons_from_wkb(geometry) if features["wkb"]
                                        else geometry)
     return Outlines(
         ids=features["ids"][rows],
@@ -159,8 +163,63 @@ def validated(features, rows) -> Outlines:
     )
 
 
+# ISO WKB of a 2D polygon of one ring: byte order 1 (little-endian), type 3,
+# one ring, its point count, then the points as pairs of float64
+_WKB_HEADER = 13
+
+
+def polygons_from_wkb(wkb):
+    """``shapely.from_wkb(wkb)``, for an array of WKB items (None allowed),
+    with the common case taken apart by numpy: the points of 2D single-ring
+    polygons (little-endian, closed) are cut from their WKB and the polygons
+    built by :func:`shapely.from_ragged_array`, which runs without Python's
+    lock (shapely's WKB reader holds it: reading would then not share the
+    threads). Any other item goes to :func:`shapely.from_wkb`. Both give the
+    same geometries, coordinate for coordinate.
+
+    Examples
+    --------
+    >>> ring = shapely.Polygon([(0, 0), (2, 0), (2, 1), (0, 0)])
+    >>> wkb = np.array([shapely.to_wkb(ring), None], dtype=object)
+    >>> polygons_from_wkb(wkb)[0].area, polygons_from_wkb(wkb)[1]
+    (1.0, None)
+    """
+    wkb = np.asarray(wkb, dtype=object)
+    items = wkb.tolist()
+    sizes = np.fromiter((len(w) if isinstance(w, bytes) else 0 for w in items), np.int64,
+                        len(items))
+    whole = sizes >= _WKB_HEADER + 16
+    head = np.frombuffer(b"".join([w[:_WKB_HEADER] for w, ok in zip(items, whole.tolist(),
+                                                                     strict=True) if ok]),
+                         np.uint8).reshape(-1, _WKB_HEADER)
+    kind, n_rings, n_points = head[:, 1:].copy().view("<u4").T
+    simple = np.zeros(len(items), dtype=bool)
+    simple[whole] = ((head[:, 0] == 1) & (kind == 3) & (n_rings == 1)
+                     & (sizes[whole] == _WKB_HEADER + 16 * n_points.astype(np.int64)))
+    rows = np.flatnonzero(simple)
+    counts = (sizes[rows] - _WKB_HEADER) // 16
+    xy = (np.concatenate([np.frombuffer(items[i], "<f8", offset=_WKB_HEADER)
+                          for i in rows.tolist()]) if len(rows) else np.zeros(0)).reshape(-1, 2)
+    ends = np.cumsum(counts)
+    # from_ragged_array would close an open ring and refuse a short one:
+    # those go to from_wkb, and with them a ring whose first point is NaN
+    closed = (xy[ends - counts] == xy[ends - 1]).all(axis=1) & (counts >= 4)
+    if not closed.all():
+        xy = xy[np.repeat(closed, counts)]
+        rows, counts = rows[closed], counts[closed]
+    out = np.empty(len(items), dtype=object)
+    if len(rows):
+        out[rows] = shapely.from_ragged_array(shapely.GeometryType.POLYGON, xy,
+                                              (np.r_[0, np.cumsum(counts)],
+                                               np.arange(len(rows) + 1)))
+    rest = np.ones(len(items), dtype=bool)
+    rest[rows] = False
+    out[rest] = shapely.from_wkb(wkb[rest])
+    return out
+
+
 def read_features(path, layer=None, id_field=None, keep_fields=(), what="outlines", bbox=None,
-                  parse=True):
+                  parse=True, crs_checked=True):
     """Read the features of a vector file with their ids, checked for
     uniqueness, the fields asked for and the (metric) CRS.
 
@@ -169,8 +228,9 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
     dict
         ``ids``, ``id_field``, ``geometry`` (shapely array; with
         ``parse=False``, WKB where the file is read by GDAL), ``wkb``
-        (whether it is WKB), ``attributes``, ``crs`` and ``meta`` (pyogrio's
-        layer description).
+        (whether it is WKB), ``attributes``, ``crs`` (checked by
+        :func:`check_crs`; with ``crs_checked=False``, as the file gives it)
+        and ``meta`` (pyogrio's layer description).
     """
     path = Path(path)
     if not path.exists():
@@ -193,7 +253,7 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
         "geometry": geometry,
         "wkb": wkb,
         "attributes": {f: np.asarray(values[f]) for f in keep_fields},
-        "crs": check_crs(meta["crs"], what),
+        "crs": check_crs(meta["crs"], what) if crs_checked else meta["crs"],
         "meta": meta,
     }
 

@@ -10,8 +10,10 @@ imported, so start-up stays cheap.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import importlib.util
+import os
 import sys
 
 from oysterflow.errors import OysterflowError
@@ -58,22 +60,28 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    return _dispatch(argv)[0]
+
+
+def _dispatch(argv):
+    """Run the command of ``argv``; return its exit code and its module (None
+    when no command was given)."""
     argv = sys.argv[1:] if argv is None else argv
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(command)
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
-        return 2
+        return 2, None
     module = importlib.import_module(f"oysterflow.cli.{COMMANDS[args.command][0]}")
     try:
-        return module.run(args) or 0
+        return module.run(args) or 0, module
     except OysterflowError as exc:
         print(f"oysterflow {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return 2, module
     except KeyboardInterrupt:
         print(f"oysterflow {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return 130, module
 
 
 # The command never uses pandas, but pyogrio (through geopandas) and pyarrow (in
@@ -82,11 +90,15 @@ NEVER_IMPORTED = ("pandas", "geopandas")
 
 
 class _NeverImported:
-    """A meta path finder that makes importing :data:`NEVER_IMPORTED` fail, as if
-    they were not installed (pyogrio and pyarrow then go without them)."""
+    """A meta path finder that makes importing ``names`` (:data:`NEVER_IMPORTED`
+    by default) fail, as if they were not installed (pyogrio and pyarrow then
+    go without them)."""
+
+    def __init__(self, names=NEVER_IMPORTED):
+        self.names = names
 
     def find_spec(self, name, path=None, target=None):
-        if name.partition(".")[0] in NEVER_IMPORTED:
+        if name.partition(".")[0] in self.names:
             raise ModuleNotFoundError(f"{name} is not used by the oysterflow command",
                                       name=name)
         return None
@@ -94,8 +106,28 @@ class _NeverImported:
 
 def hide_unused_imports() -> None:
     """Make importing :data:`NEVER_IMPORTED` fail in this process, as the command does."""
-    if not any(isinstance(f, _NeverImported) for f in sys.meta_path):
+    if not own_process():
         sys.meta_path.insert(0, _NeverImported())
+
+
+def own_process() -> bool:
+    """Whether this process is the command's own (:func:`entry_point`), not
+    one that calls :func:`main` among other work."""
+    return any(type(f) is _NeverImported and f.names == NEVER_IMPORTED for f in sys.meta_path)
+
+
+@contextlib.contextmanager
+def imported_without(*names):
+    """Within the block, importing ``names`` fails as if they were not
+    installed (modules imported already stay): for a library that imports
+    optional packages it has no use for here, when the command imports them
+    itself later, while other work runs."""
+    finder = _NeverImported(names)
+    sys.meta_path.insert(0, finder)
+    try:
+        yield
+    finally:
+        sys.meta_path.remove(finder)
 
 
 def entry_point() -> int:
@@ -106,12 +138,20 @@ def entry_point() -> int:
     When the command is done, the objects left are frozen (:func:`gc.freeze`):
     the process is about to end, and the interpreter's last garbage
     collections need not walk every object of numpy, pyproj, pyarrow and GDAL's
-    bindings."""
+    bindings. A command whose module sets ``QUICK_EXIT = True`` (its files
+    are closed and renamed into place when ``run`` returns, and it leaves no
+    thread running) ends the process at once, after flushing the standard
+    streams: the interpreter would spend as long freeing every geometry and
+    module as some commands spend reading their input."""
     import gc
 
     hide_unused_imports()
-    code = main()
+    code, module = _dispatch(None)
     gc.freeze()
+    if getattr(module, "QUICK_EXIT", False):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     return code
 
 
