@@ -293,10 +293,28 @@ def test_polygons_from_wkb_equals_shapely_from_wkb(byte_order):
         assert shapely.get_num_interior_rings(a) == shapely.get_num_interior_rings(b)
 
 
-def test_polygons_from_wkb_refuses_an_open_ring_as_from_wkb_does():
+def test_an_open_ring_is_closed_as_gdal_reads_it():
     open_ring = bytes.fromhex("01" "03000000" "01000000" "03000000") + np.array(
         [0, 0, 1, 0, 1, 1], dtype="<f8").tobytes()
-    with pytest.raises(shapely.errors.GEOSException, match="closed"):
-        shapely.from_wkb([open_ring])
-    with pytest.raises(shapely.errors.GEOSException, match="closed"):
-        polygons_from_wkb(np.array([open_ring], dtype=object))
+    polygon = polygons_from_wkb(np.array([open_ring], dtype=object))[0]
+    assert polygon.equals(shapely.Polygon([(0, 0), (1, 0), (1, 1)]))
+    assert polygon.area == 0.5
+
+
+def test_the_command_measures_an_outline_drawn_with_an_open_ring(tmp_path):
+    ring = np.asarray(synth.shell(center=(500000, 5300000)).outline.exterior.coords)
+    features = [{"type": "Feature", "properties": {"shell_id": i + 1},
+                 "geometry": {"type": "Polygon", "coordinates": [coords.tolist()]}}
+                for i, coords in enumerate([ring, ring[:-1] + [1, 0]])]
+    path = tmp_path / "open.geojson"
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": features,
+                                "crs": {"type": "name", "properties": {
+                                    "name": "urn:ogc:def:crs:EPSG::25833"}}}))
+    out = tmp_path / "lines.parquet"
+    result = oysterflow("centerlines", path, "--output", out)
+    assert result.returncode == 0, result.stderr
+    assert "Traceback" not in result.stderr
+    table = pq.read_table(out)
+    assert table.column("status").to_pylist() == ["ok", "ok"]
+    closed, opened = table.column("length_2d").to_pylist()
+    assert opened == pytest.approx(closed, abs=1e-9)

@@ -139,7 +139,7 @@ def read_outline_features(path, layer=None, id_field: str | None = None, keep_fi
     features = read_features(path, layer, id_field, keep_fields, bbox=bbox, parse=False,
                              crs_checked=crs_checked)
     if features["wkb"] and "polygon" not in (features["meta"].get("geometry_type") or "").lower():
-        features["geometry"], features["wkb"] = shapely.from_wkb(features["geometry"]), False
+        features["geometry"], features["wkb"] = from_wkb(features["geometry"]), False
     if not features["wkb"]:
         _check_polygonal_layer(features["meta"], features["geometry"], path)
     return features
@@ -174,8 +174,8 @@ def polygons_from_wkb(wkb):
     polygons (little-endian, closed) are cut from their WKB and the polygons
     built by :func:`shapely.from_ragged_array`, which runs without Python's
     lock (shapely's WKB reader holds it: reading would then not share the
-    threads). Any other item goes to :func:`shapely.from_wkb`. Both give the
-    same geometries, coordinate for coordinate.
+    threads). Any other item goes to :func:`from_wkb`. Both give the same
+    geometries, coordinate for coordinate.
 
     Examples
     --------
@@ -214,8 +214,23 @@ def polygons_from_wkb(wkb):
                                                np.arange(len(rows) + 1)))
     rest = np.ones(len(items), dtype=bool)
     rest[rows] = False
-    out[rest] = shapely.from_wkb(wkb[rest])
+    out[rest] = from_wkb(wkb[rest])
     return out
+
+
+def from_wkb(wkb):
+    """:func:`shapely.from_wkb`, closing a ring whose last point is not its
+    first, as GDAL reads such a ring (with the warning "Non closed ring
+    detected"); the outline is then validated like any other.
+
+    Examples
+    --------
+    >>> open_ring = bytes.fromhex("01030000000100000003000000") + np.array(
+    ...     [0, 0, 2, 0, 2, 1], dtype="<f8").tobytes()
+    >>> from_wkb([open_ring])[0].area
+    1.0
+    """
+    return shapely.from_wkb(wkb, on_invalid="fix")
 
 
 def read_features(path, layer=None, id_field=None, keep_fields=(), what="outlines", bbox=None,
@@ -237,7 +252,7 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
         raise OysterflowError(f"{what} file not found: {path}")
     meta, fids, geometry, field_data, wkb = _read_features(path, layer, what, bbox)
     if wkb and parse:
-        geometry, wkb = shapely.from_wkb(geometry), False
+        geometry, wkb = from_wkb(geometry), False
     fields = list(meta["fields"])
     values = dict(zip(fields, field_data, strict=True))
     ids, id_name = _ids(values, fids, meta, id_field, path)
