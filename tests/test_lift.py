@@ -211,3 +211,34 @@ def test_lifting_clipped_points_equals_lifting_the_tile():
         assert out["status"][1] == ""  # no 2D line: nothing to lift
     assert from_strips["status"][2] == "failed:no_points"
     assert from_outlines["status"][2] == "ok"
+
+
+def test_the_surface_lift_tests_outliers_only_where_the_fit_leaves_a_node():
+    from scipy.spatial import cKDTree
+
+    from oysterflow.lift import _edge_distance, _nearest_inliers, line_3d
+    from oysterflow.surface import fit_heights
+
+    outline, line = lens(half_width=0.04), shapely.LineString([(0, 0), (0.2, 0)])
+    pts = ridge_points(outline, noise=0.0005, seed=3)
+    pts[3::97, 2] += 0.05                                # flying points
+    fit, lifting = Cleaning("surface"), Lifting()
+    clean = OutlierTest(pts)
+    lifted = lift_line(line, pts, lifting, clean, fit, outline=outline)
+    assert "tree" not in vars(clean)                     # every measured node was fitted
+    # a scan hole across the line: its nodes take their nearest inlier, as before
+    hole = pts[np.abs(pts[:, 0] - 0.1) > 0.012]
+    holed = OutlierTest(hole)
+    got = lift_line(line, hole, lifting, holed, fit, outline=outline)
+    assert "tree" in vars(holed)
+    nodes = densify(line, lifting.step)
+    plan = cKDTree(hole[:, :2])
+    d, i = _nearest_inliers(plan, nodes, OutlierTest(hole), lifting.corridor)
+    edge = _edge_distance(nodes, outline)
+    radius = np.clip(0.7 * edge, fit.fit_radius / 8, fit.fit_radius)
+    fitted, _ = fit_heights(nodes, hole, plan, radius, fit.fit_degree)
+    z = np.where(np.isnan(fitted), hole[i, 2], fitted)
+    want = line_3d(nodes, z, (d <= lifting.corridor) | ~np.isnan(fitted), outline, lifting)
+    assert np.isnan(fitted[(edge >= lifting.rim)]).any()
+    assert got[1:] == want[1:] and got[0].equals_exact(want[0], 0)
+    assert lifted[0] is not None

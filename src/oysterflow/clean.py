@@ -32,6 +32,7 @@ cleaned points:
 from __future__ import annotations
 
 import contextlib
+import functools
 from dataclasses import dataclass
 from typing import Literal, get_args
 
@@ -127,14 +128,22 @@ class OutlierTest:
     """
 
     def __init__(self, xyz: np.ndarray, k: int = 8, std_ratio: float = 2.0):
+        self.xyz, self.k, self.std_ratio = xyz, k, std_ratio
+
+    @functools.cached_property
+    def tree(self):
+        """KD-tree over the points (None with ``k`` points or fewer), built on first use:
+        the surface fit's lift tests only the nodes its fit leaves without a height."""
         from scipy.spatial import cKDTree  # on use: the Poisson worker needs no scipy
 
-        self.xyz, self.k = xyz, k
-        self.tree = cKDTree(xyz, **FAST_BUILD) if len(xyz) > k else None
-        if self.tree is not None:
-            sample = self.mean_distance(np.arange(0, len(xyz),
-                                                  -(-len(xyz) // STATS_SAMPLE)))
-            self.threshold = sample.mean() + std_ratio * sample.std()
+        return cKDTree(self.xyz, **FAST_BUILD) if len(self.xyz) > self.k else None
+
+    @functools.cached_property
+    def threshold(self) -> float:
+        """Largest mean kNN distance of an inlier, m."""
+        n = len(self.xyz)
+        sample = self.mean_distance(np.arange(0, n, -(-n // STATS_SAMPLE)))
+        return sample.mean() + self.std_ratio * sample.std()
 
     def mean_distance(self, index) -> np.ndarray:
         """Mean distance of points ``xyz[index]`` to their k nearest neighbours, m."""

@@ -166,25 +166,45 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
     >>> n, jumps, round(length, 4)
     (11, 0, 0.1118)
     """
+    if fit is not None and fit.method == "surface":
+        return _lift_surface(line, xyz, lifting, outliers, fit, outline)
     nearest = nearest_heights(line, xyz, lifting, outliers)
     if nearest is None:
         return None, 0, 0, np.nan
     nodes, z, covered, plan = nearest
-    if fit is not None and fit.method == "surface":
-        # The fit's disc shrinks near the outline, where the surface bends to the rim.
-        edge = _edge_distance(nodes, outline)
-        radius = np.clip(RADIUS_TO_EDGE * edge, fit.fit_radius / 8, fit.fit_radius)
-        step = thinning(xyz, fit.fit_radius)  # a few dozen points per disc are plenty
-        if step > 1:
-            xyz = xyz[::step]
-            plan = cKDTree(xyz[:, :2], **FAST_BUILD)
-        fitted, _ = fit_heights(nodes, xyz, plan, radius, fit.fit_degree)
-        z = np.where(np.isnan(fitted), z, fitted)
-        covered |= ~np.isnan(fitted)
-    elif fit is not None and fit.method == "poisson":
+    if fit is not None and fit.method == "poisson":
         fitted = (worker or poisson_heights)([(nodes, xyz, z)], fit)[0]
         z = np.where(np.isnan(fitted), z, fitted)
     return line_3d(nodes, z, covered, outline, lifting)
+
+
+def _lift_surface(line, xyz, lifting: Lifting, outliers, fit: Cleaning, outline):
+    """:func:`lift_line` with the local surface fit.
+
+    A node the fit leaves without a height takes its nearest (inlier) point,
+    as in :func:`nearest_heights`; the others never need it, nor do the nodes
+    within ``lifting.rim`` of the outline, which are not measured: the outlier
+    test and the KD-tree of the whole strip are made only for the few nodes
+    left (none on most shells).
+    """
+    if len(xyz) == 0:
+        return None, 0, 0, np.nan
+    nodes = densify(line, lifting.step)
+    # The fit's disc shrinks near the outline, where the surface bends to the rim.
+    edge = _edge_distance(nodes, outline)
+    radius = np.clip(RADIUS_TO_EDGE * edge, fit.fit_radius / 8, fit.fit_radius)
+    step = thinning(xyz, fit.fit_radius)  # a few dozen points per disc are plenty
+    sample = xyz[::step] if step > 1 else xyz
+    plan = cKDTree(sample[:, :2], **FAST_BUILD)
+    z, _ = fit_heights(nodes, sample, plan, radius, fit.fit_degree)
+    covered = ~np.isnan(z)
+    left = np.flatnonzero(~covered & (edge >= lifting.rim))
+    if len(left):
+        if step > 1:
+            plan = cKDTree(xyz[:, :2], **FAST_BUILD)
+        distance, nearest = _nearest(plan, nodes[left], outliers, lifting.corridor)
+        z[left], covered[left] = xyz[nearest, 2], distance <= lifting.corridor
+    return line_3d(nodes, z, covered, outline, lifting, edge)
 
 
 def nearest_heights(line, xyz: np.ndarray, lifting: Lifting, outliers=None):
@@ -205,11 +225,15 @@ def nearest_heights(line, xyz: np.ndarray, lifting: Lifting, outliers=None):
         return None
     nodes = densify(line, lifting.step)
     plan = cKDTree(xyz[:, :2], **FAST_BUILD)
-    if outliers is None:
-        distance, nearest = plan.query(nodes)
-    else:
-        distance, nearest = _nearest_inliers(plan, nodes, outliers, lifting.corridor)
+    distance, nearest = _nearest(plan, nodes, outliers, lifting.corridor)
     return nodes, xyz[nearest, 2], distance <= lifting.corridor, plan
+
+
+def _nearest(plan, nodes, outliers, reach: float):
+    """Distance and index of each node's nearest point, or nearest inlier within ``reach``."""
+    if outliers is None:
+        return plan.query(nodes)
+    return _nearest_inliers(plan, nodes, outliers, reach)
 
 
 def _edge_distance(nodes, outline):
@@ -218,14 +242,16 @@ def _edge_distance(nodes, outline):
     return shapely.distance(outline.boundary, shapely.points(nodes))
 
 
-def line_3d(nodes, z, covered, outline, lifting: Lifting):
+def line_3d(nodes, z, covered, outline, lifting: Lifting, edge=None):
     """The 3D line from the nodes' heights (the tip rule, the jumps, the bridges).
 
-    Nodes within ``lifting.rim`` of ``outline`` and those not ``covered``
-    are not measured; height jumps are dropped; the rest is bridged
-    (:func:`bridge`). Returns what :func:`lift_line` does.
+    Nodes within ``lifting.rim`` of ``outline`` (``edge``: their distances to
+    it, when known) and those not ``covered`` are not measured; height jumps
+    are dropped; the rest is bridged (:func:`bridge`). Returns what
+    :func:`lift_line` does.
     """
-    covered = covered & (_edge_distance(nodes, outline) >= lifting.rim)
+    edge = _edge_distance(nodes, outline) if edge is None else edge
+    covered = covered & (edge >= lifting.rim)
     measured, z = np.flatnonzero(covered), z[covered]
     jumps = height_jumps(z, lifting.jump, lifting.window)
     measured, z = measured[~jumps], z[~jumps]
