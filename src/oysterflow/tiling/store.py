@@ -212,12 +212,7 @@ def write_part(path, raw: np.ndarray, scales, offsets, cell_size: float = DEFAUL
     del key
 
     def encode(c):
-        block = raw[:, order[starts[c]:stops[c]]]
-        base = block.min(axis=1)
-        span = block.max(axis=1).astype(np.int64) - base
-        columns = [(block[k] - base[k]).astype(np.uint16 if span[k] < 65536 else np.uint32)
-                   for k in range(3)]
-        return base, [col.itemsize for col in columns], _compress(columns)
+        return _encode(raw, order[starts[c]:stops[c]])
 
     head = dict(header or {}, scales=list(map(float, scales)),
                 offsets=list(map(float, offsets)), cell_size=float(cell_size), points=int(n))
@@ -238,13 +233,25 @@ def write_part(path, raw: np.ndarray, scales, offsets, cell_size: float = DEFAUL
     return n
 
 
-def _compress(columns) -> bytes:
-    """Byte-shuffled columns in one zstd frame (the high bytes of small offsets compress)."""
+def _encode(raw, index):
+    """The block of points ``index`` of ``raw`` (3, n): each column's minimum, its
+    width (2 or 4 bytes) and the byte-shuffled offsets from it in one zstd frame
+    (byte 0 of every offset, then byte 1, ...: the high bytes of small offsets
+    compress)."""
     import pyarrow as pa
 
-    shuffled = b"".join(np.ascontiguousarray(c.view(np.uint8).reshape(-1, c.itemsize).T)
-                        .tobytes() for c in columns)
-    return pa.compress(shuffled, codec=CODEC, asbytes=True)
+    columns = [np.take(raw[k], index) for k in range(3)]  # a cell holds a point or more
+    base = [int(col.min()) for col in columns]
+    widths = [2 if int(col.max()) - b < 65536 else 4 for col, b in zip(columns, base, strict=True)]
+    shuffled = np.empty(len(index) * sum(widths), dtype=np.uint8)
+    planes = iter(shuffled.reshape(-1, len(index)))
+    for col, b, width in zip(columns, base, widths, strict=True):
+        offset = col.view(np.uint32)  # the offsets from the minimum fit in 32 bits
+        offset -= np.uint32(b % 2**32)
+        for _ in range(width):
+            np.copyto(next(planes), offset, casting="unsafe")  # the lowest byte
+            offset >>= 8
+    return base, widths, pa.compress(shuffled, codec=CODEC, asbytes=True)
 
 
 def read_part_table(path):
