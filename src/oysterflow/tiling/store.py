@@ -334,17 +334,23 @@ def read_bounds(parts, bounds, outlines_crs=None, points_crs: str = "check",
     out = np.empty((3, total))  # an upper bound: pages past the kept points stay untouched
     done = 0
     for path, header, table, transform in selected:
+        scales, offsets = header["scales"], header["offsets"]
         fd = os.open(path, os.O_RDONLY)
         try:
             for cell in table:
-                raw = _decode(fd, path, cell)
+                columns = _decode(fd, path, cell)
+                # the raw integers as floats (exact): laspy's X * scale + offset below
+                x, y = (np.add(columns[k], float(cell["base"][k])) for k in range(2))
                 if transform is None and router is not None:
-                    keep, _ = router.route(raw[0], raw[1], header["scales"][:2],
-                                           header["offsets"][:2])
-                    done += _coordinates(raw[:, keep], header, out[:, done:])
+                    keep, _ = router.route(x, y, scales[:2], offsets[:2])
+                    kept = out[:, done:done + len(keep)]
+                    np.take(x, keep, out=kept[0])
+                    np.take(y, keep, out=kept[1])
+                    np.add(np.take(columns[2], keep), float(cell["base"][2]), out=kept[2])
+                    done += _coordinates(kept, scales, offsets)
                     continue
-                xyz = np.empty(raw.shape)
-                _coordinates(raw, header, xyz)
+                xyz = np.stack([x, y, np.add(columns[2], float(cell["base"][2]))])
+                _coordinates(xyz, scales, offsets)
                 if transform is not None:
                     xyz = np.ascontiguousarray(transform(xyz.T).T)
                 m = _keep_inside(xyz, bounds, out[:, done:])
@@ -358,8 +364,9 @@ def read_bounds(parts, bounds, outlines_crs=None, points_crs: str = "check",
     return out[:, :done].T
 
 
-def _decode(fd, path, cell) -> np.ndarray:
-    """The raw LAS integers ``(3, count)`` (int64) of one cell block."""
+def _decode(fd, path, cell) -> list:
+    """The offsets of one cell block's raw LAS integers from the cell's minimum (its
+    ``base``): three unsigned integer columns."""
     import pyarrow as pa
 
     count, widths = int(cell["count"]), cell["width"].tolist()
@@ -369,23 +376,25 @@ def _decode(fd, path, cell) -> np.ndarray:
                             asbytes=True)
     except (OSError, ValueError, pa.ArrowException):
         raise OysterflowError(f"{path}: damaged point-store block") from None
-    out = np.empty((3, count), dtype=np.int64)
-    at = 0
-    for k, width in enumerate(widths):
-        shuffled = np.frombuffer(raw, dtype=np.uint8, count=count * width, offset=at)
-        out[k] = np.ascontiguousarray(shuffled.reshape(width, count).T).view(f"<u{width}")[:, 0]
-        out[k] += int(cell["base"][k])
-        at += count * width
-    return out
+    planes = np.frombuffer(raw, dtype=np.uint8).reshape(-1, count)
+    columns, at = [], 0
+    for width in widths:  # byte b of each offset is plane b: put them back together
+        column = planes[at + width - 1].astype(f"<u{width}")
+        for plane in planes[at:at + width - 1][::-1]:
+            column <<= 8
+            column |= plane
+        columns.append(column)
+        at += width
+    return columns
 
 
-def _coordinates(raw, header, out) -> int:
-    """laspy's coordinates ``X * scale + offset`` of raw integers ``(3, m)`` into ``out``."""
-    m = raw.shape[1]
+def _coordinates(raw, scales, offsets) -> int:
+    """laspy's coordinates ``X * scale + offset`` of raw integers ``(3, m)`` (as
+    floats), in place; returns ``m``."""
     for k in range(3):
-        np.multiply(raw[k], header["scales"][k], out=out[k, :m])  # exact below 2**53
-        out[k, :m] += header["offsets"][k]
-    return m
+        raw[k] *= scales[k]  # exact below 2**53
+        raw[k] += offsets[k]
+    return raw.shape[1]
 
 
 def _keep_inside(xyz, bounds, out) -> int:
