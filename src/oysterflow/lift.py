@@ -41,10 +41,11 @@ from oysterflow.clean import (
 )
 from oysterflow.clip import CellIndex
 from oysterflow.errors import OysterflowError
-from oysterflow.surface import fit_heights
+from oysterflow.surface import fit_heights_many
 
 RADIUS_TO_EDGE = 0.7  # largest fit radius, as a share of the node's distance to the outline
 POISSON_BATCH = 64  # shells per call of the Poisson worker (poisson_heights packs them)
+FIT_BATCH = 256  # shells per call of the surface fit (its array operations, batched)
 
 
 @dataclass(frozen=True)
@@ -179,7 +180,13 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
 
 
 def _lift_surface(line, xyz, lifting: Lifting, outliers, fit: Cleaning, outline):
-    """:func:`lift_line` with the local surface fit.
+    """:func:`lift_line` with the local surface fit (:func:`_lift_surfaces` of one shell)."""
+    return _lift_surfaces([(line, xyz, outliers, outline)], lifting, fit)[0]
+
+
+def _lift_surfaces(shells, lifting: Lifting, fit: Cleaning) -> list:
+    """:func:`lift_line` with the local surface fit, of shells ``(line, xyz, outliers,
+    outline)``, all fitted in one :func:`oysterflow.surface.fit_heights_many`.
 
     A node the fit leaves without a height takes its nearest (inlier) point,
     as in :func:`nearest_heights`; the others never need it, nor do the nodes
@@ -187,24 +194,32 @@ def _lift_surface(line, xyz, lifting: Lifting, outliers, fit: Cleaning, outline)
     test and the KD-tree of the whole strip are made only for the few nodes
     left (none on most shells).
     """
-    if len(xyz) == 0:
-        return None, 0, 0, np.nan
-    nodes = densify(line, lifting.step)
-    # The fit's disc shrinks near the outline, where the surface bends to the rim.
-    edge = _edge_distance(nodes, outline)
-    radius = np.clip(RADIUS_TO_EDGE * edge, fit.fit_radius / 8, fit.fit_radius)
-    step = thinning(xyz, fit.fit_radius)  # a few dozen points per disc are plenty
-    sample = xyz[::step] if step > 1 else xyz
-    plan = cKDTree(sample[:, :2], **FAST_BUILD)
-    z, _ = fit_heights(nodes, sample, plan, radius, fit.fit_degree)
-    covered = ~np.isnan(z)
-    left = np.flatnonzero(~covered & (edge >= lifting.rim))
-    if len(left):
-        if step > 1:
-            plan = cKDTree(xyz[:, :2], **FAST_BUILD)
-        distance, nearest = _nearest(plan, nodes[left], outliers, lifting.corridor)
-        z[left], covered[left] = xyz[nearest, 2], distance <= lifting.corridor
-    return line_3d(nodes, z, covered, outline, lifting, edge)
+    out = [(None, 0, 0, np.nan)] * len(shells)
+    todo, fits = [], []
+    for k, (line, xyz, _, outline) in enumerate(shells):
+        if len(xyz) == 0:
+            continue
+        nodes = densify(line, lifting.step)
+        # The fit's disc shrinks near the outline, where the surface bends to the rim.
+        edge = _edge_distance(nodes, outline)
+        radius = np.clip(RADIUS_TO_EDGE * edge, fit.fit_radius / 8, fit.fit_radius)
+        step = thinning(xyz, fit.fit_radius)  # a few dozen points per disc are plenty
+        sample = xyz[::step] if step > 1 else xyz
+        plan = cKDTree(sample[:, :2], **FAST_BUILD)
+        todo.append((k, edge, step, plan))
+        fits.append((nodes, sample, plan, radius))
+    heights = fit_heights_many(fits, fit.fit_degree)
+    for (k, edge, step, plan), (nodes, *_), (z, _) in zip(todo, fits, heights, strict=True):
+        _, xyz, outliers, outline = shells[k]
+        covered = ~np.isnan(z)
+        left = np.flatnonzero(~covered & (edge >= lifting.rim))
+        if len(left):
+            if step > 1:
+                plan = cKDTree(xyz[:, :2], **FAST_BUILD)
+            distance, nearest = _nearest(plan, nodes[left], outliers, lifting.corridor)
+            z[left], covered[left] = xyz[nearest, 2], distance <= lifting.corridor
+        out[k] = line_3d(nodes, z, covered, outline, lifting, edge)
+    return out
 
 
 def nearest_heights(line, xyz: np.ndarray, lifting: Lifting, outliers=None):
@@ -388,6 +403,7 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
     index = CellIndex(xyz)
     fit = cleaning if cleaning.method == "surface" else None
     batch = []  # Poisson: shells waiting for one call of the worker
+    fits = []  # surface: shells waiting for one fit
     with Worker(poisson_heights, lean_open3d=True) as worker:
         for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
             if outline is None or line is None:
@@ -404,12 +420,26 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
                 if len(batch) == POISSON_BATCH:
                     _lift_batch(batch, worker, cleaning, lifting, out)
                     batch = []
+            elif fit is not None:
+                fits.append((i, (line, strip, outliers, outline)))
+                if len(fits) == FIT_BATCH:
+                    _fit_batch(fits, lifting, fit, out)
+                    fits = []
             else:
                 _store(out, i, lift_line(line, strip, lifting, outliers, fit, outline))
             if report is not None and (i + 1) % 200 == 0:
                 report(f"lifted {i + 1} / {n} shells")
         _lift_batch(batch, worker, cleaning, lifting, out)
+        _fit_batch(fits, lifting, fit, out)
     return out
+
+
+def _fit_batch(fits, lifting, fit, out):
+    """Lift shells ``(i, (line, strip, outliers, outline))`` on one surface fit."""
+    if fits:
+        for (i, _), lifted in zip(fits, _lift_surfaces([f for _, f in fits], lifting, fit),
+                                  strict=True):
+            _store(out, i, lifted)
 
 
 def lift_clipped(points, n_points, outlines, lines, cleaning: Cleaning,
