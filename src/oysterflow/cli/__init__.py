@@ -12,9 +12,16 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import sys
 
-from oysterflow.errors import OysterflowError
+# Read by numpy when it is first imported, below: without it numpy asks the kernel for
+# transparent huge pages on every array of 4 MB or more (madvise), and a kernel that
+# then compacts memory on first touch spent as much system time as the tile job's
+# numpy work saved (docs/benchmarks.md, "Tile job CPU").
+os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
+
+from oysterflow.errors import OysterflowError  # noqa: E402
 
 # name -> (module, one-line help)
 COMMANDS = {
