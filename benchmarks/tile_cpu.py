@@ -1,0 +1,149 @@
+"""CPU of the partition and of a tile job, this checkout against another, on one cached reef.
+
+On a reef that ``benchmarks/reef_scale.py`` generated (``outlines.gpkg`` and
+``cloud_*.laz``), prints in one run:
+
+* the bare decode of the cloud files (laspy, ``LazBackend.LazrsParallel``), CPU;
+* ``oysterflow partition`` of every part of the point store (one thread each,
+  as the workflow runs them side by side on 2 cores), with each source: its
+  CPU, the CPU beyond the decode per million points, and whether the part
+  files are byte-identical;
+* ``oysterflow tile`` of the tile with the most outlines (``OMP_NUM_THREADS=1``,
+  as the workflow's rule), with each source, alternately ``--runs`` times:
+  user and system CPU of each run, the medians and their ratio;
+* whether the two tile tables agree: ``status`` equal, and the largest
+  difference of ``length_3d`` and of every other numeric column.
+
+CPU is ``getrusage`` of the children (user + system), so the ratios hold on a
+shared machine better than wall times. The baseline is another checkout's
+``src`` (``--baseline /work/main/src``); this checkout's is used for the other.
+
+Run: ``.venv/bin/python benchmarks/tile_cpu.py --baseline /work/main/src
+[--reef /tmp/oysterflow-reef-scale/reef-1-16] [--runs 3]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import filecmp
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent.parent / "src"
+OYSTERFLOW = [sys.executable, "-m", "oysterflow"]
+
+
+def children_cpu() -> tuple[float, float]:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime, r.ru_stime
+
+
+def run(cmd, src, env=None) -> tuple[float, float]:
+    """User and system CPU of one command run with ``src`` first on the path."""
+    env = dict(os.environ, PYTHONPATH=str(src), **(env or {}))
+    u0, s0 = children_cpu()
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    u1, s1 = children_cpu()
+    return u1 - u0, s1 - s0
+
+
+def bare_decode(paths) -> float:
+    code = ("import sys, laspy\n"
+            "for p in sys.argv[1:]:\n"
+            "    with laspy.open(p, laz_backend=laspy.LazBackend.LazrsParallel) as f:\n"
+            "        for chunk in f.chunk_iterator(2_000_000): pass\n")
+    return sum(run([sys.executable, "-c", code, *map(str, paths)], HERE,
+                   {"RAYON_NUM_THREADS": "1"}))
+
+
+def compare_tables(a, b) -> str:
+    import pyarrow.parquet as pq
+
+    ta, tb = pq.read_table(a), pq.read_table(b)
+    if ta.column("status").to_pylist() != tb.column("status").to_pylist():
+        return "status differs"
+    diffs = []
+    for name in ta.column_names:
+        col = ta.column(name)
+        if name == "geometry" or not (col.type.equals("double") or str(col.type).startswith("int")):
+            continue
+        x = np.asarray(col.to_numpy(zero_copy_only=False), dtype=float)
+        y = np.asarray(tb.column(name).to_numpy(zero_copy_only=False), dtype=float)
+        same_nan = np.array_equal(np.isnan(x), np.isnan(y))
+        worst = np.nanmax(np.abs(x - y)) if np.isfinite(x).any() else 0.0
+        diffs.append(f"{name} {worst:.3g}" + ("" if same_nan else " (NaN differ)"))
+    return "status equal; largest differences: " + ", ".join(diffs)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--baseline", required=True, type=Path, help="the other checkout's src")
+    ap.add_argument("--reef", type=Path, default=Path("/tmp/oysterflow-reef-scale/reef-1-16"))
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--work-dir", type=Path, default=None)
+    args = ap.parse_args()
+    sys.path.insert(0, str(HERE))
+    from oysterflow import pointcloud
+    from oysterflow.tiling import store
+
+    work = Path(args.work_dir or tempfile.mkdtemp(prefix="tile-cpu-"))
+    clouds = sorted(args.reef.glob("cloud_*.laz"))
+    outlines = args.reef / "outlines.gpkg"
+    files = [pointcloud.check_file(p) for p in clouds]
+    n_points = sum(f.point_count for f in files)
+    parts = store.part_names(files)
+    print(f"reef {args.reef}: {n_points:,} points in {len(clouds)} files, {len(parts)} parts; "
+          f"load average {os.getloadavg()[0]:.1f}")
+    decode = bare_decode(clouds)
+    print(f"  bare decode: {decode:.2f} CPU-s ({decode / n_points * 1e9:.0f} ns a point)")
+    sources = {"baseline": args.baseline, "this": HERE}
+    beyond = {}
+    for name, src in sources.items():
+        cpu = 0.0
+        for part, (path, k, n) in parts.items():
+            cpu += sum(run([*OYSTERFLOW, "partition", str(path), "-o",
+                            str(work / name / "store" / f"{part}.cells"), "--part", str(k),
+                            "--parts", str(n), "--threads", "1"], src))
+        beyond[name] = (cpu - decode) / n_points * 1e6
+        print(f"  partition, {name}: {cpu:.2f} CPU-s, beyond the decode "
+              f"{beyond[name]:.3f} CPU-s per million points")
+    same = all(filecmp.cmp(work / "baseline" / "store" / f"{p}.cells",
+                           work / "this" / "store" / f"{p}.cells", shallow=False) for p in parts)
+    print(f"  partition beyond the decode, this / baseline: "
+          f"{beyond['this'] / beyond['baseline']:.2f}; part files byte-identical: {same}")
+    index = work / "tiles.parquet"
+    run([*OYSTERFLOW, "tiles", str(outlines), "-o", str(index), "--tile-size", "auto",
+         "--points", *map(str, clouds)], HERE)
+    import pyarrow.parquet as pq
+
+    tiles = pq.read_table(index, columns=["tile", "n_outlines"]).to_pydict()
+    tile = tiles["tile"][int(np.argmax(tiles["n_outlines"]))]
+    print(f"  tile {tile}: {max(tiles['n_outlines'])} outlines")
+    cpu = {name: [] for name in sources}
+    for _ in range(args.runs):
+        for name, src in sources.items():
+            cpu[name].append(run([*OYSTERFLOW, "tile", tile, "--tiles", str(index),
+                                  "--outlines", str(outlines), "--points",
+                                  *map(str, sorted((work / "this" / "store").glob("*.cells"))),
+                                  "-o", str(work / name / "tile.parquet")], src,
+                                 {"OMP_NUM_THREADS": "1"}))
+    median = {}
+    for name, runs in cpu.items():
+        median[name] = float(np.median([u + s for u, s in runs]))
+        listed = ", ".join(f"{u:.2f} + {s:.2f}" for u, s in runs)
+        print(f"  tile job, {name}: user + system {listed} CPU-s; median {median[name]:.2f}")
+    print(f"  tile job, this / baseline: {median['this'] / median['baseline']:.2f}")
+    print("  tile tables: " + compare_tables(work / "baseline" / "tile.parquet",
+                                             work / "this" / "tile.parquet"))
+    print(f"  load average now {os.getloadavg()[0]:.1f}; work dir {work}")
+
+
+if __name__ == "__main__":
+    main()
