@@ -52,3 +52,17 @@ def test_outlines_with_holes_slivers_and_edges_on_the_cell_lines_clip_exactly():
         assert len(want)
         np.testing.assert_array_equal(np.sort(index.within(poly)), want)
         assert index.count_within(poly) == len(want)
+
+
+def test_cell_keys_computed_by_blocks_equal_the_whole_computation():
+    from oysterflow.clip import KEY_BLOCK, SUBDIVIDE, CellIndex
+
+    rng = np.random.default_rng(11)
+    xyz = rng.uniform(0, 3.0, (2 * KEY_BLOCK + 123, 3))
+    index = CellIndex(xyz)
+    keys, sub = index._keys(xyz)
+    q = (xyz[:, :2] - [index.x0, index.y0]) / index.cell
+    whole = np.floor(q).astype(np.int64)
+    part = np.floor((q - whole) * SUBDIVIDE).astype(np.int64)
+    assert np.array_equal(keys, whole[:, 0] * index.ny + whole[:, 1])
+    assert np.array_equal(sub, part[:, 0] * SUBDIVIDE + part[:, 1])

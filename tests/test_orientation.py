@@ -192,3 +192,15 @@ def test_the_bed_fit_on_a_real_scan_ignores_its_noise_points():
     pitch, yaw = orientation.chord_to_bed([strike], [n_dirty])
     assert abs(pitch[0]) < 1e-6
     assert yaw[0] == pytest.approx(np.degrees(np.arctan2(strike[0], strike[1])) % 360, abs=1e-6)
+
+
+def test_thinning_by_blocks_keeps_the_points_of_the_whole_hash():
+    from oysterflow.orientation import _MIX, HASH_BLOCK, thin
+
+    rng = np.random.default_rng(12)
+    xyz = rng.uniform(0, 1.0, (2 * HASH_BLOCK + 77, 3))
+    bits = xyz.view(np.uint64)
+    key = (bits[:, 0] * _MIX[0]) ^ (bits[:, 1] * _MIX[1]) ^ (bits[:, 2] * _MIX[2])
+    kept = thin(xyz, 3.0, cloud_density=150e4)           # 150 points/cm²: every 50th
+    assert np.array_equal(kept, xyz[key < np.uint64(2**64 // 50)])
+    assert 0.015 < len(kept) / len(xyz) < 0.025

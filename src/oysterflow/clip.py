@@ -21,6 +21,7 @@ import shapely
 MAX_CELLS = 65535  # keys must fit in uint16 for numpy's radix sort
 SLACK = 1e-6  # m; cell boxes are grown by this, beyond any rounding of the bucketing
 SUBDIVIDE = 4  # sub-cells per cell side, for the points near an outline's boundary
+KEY_BLOCK = 1 << 18  # points whose cell keys are computed at a time (2 MB of floats)
 
 
 class CellIndex:
@@ -70,23 +71,29 @@ class CellIndex:
 
     def _keys(self, xyz):
         """Cell key and sub-cell (``SUBDIVIDE * column + row`` within the cell) of
-        each point, computed in one float buffer (fresh memory is costly: a tile
-        may hold tens of millions of points)."""
-        keys, sub = None, None
-        q = np.empty(len(xyz))
-        for axis, origin in ((0, self.x0), (1, self.y0)):
-            np.subtract(xyz[:, axis], origin, out=q)
-            q *= 1 / self.cell
-            # Cell keys stay in uint16 throughout: nx * ny <= 65535 cannot overflow.
-            whole = q.astype(np.uint16)
-            q -= whole  # exact: the fraction of the cell, in [0, 1)
-            q *= SUBDIVIDE
-            part = q.astype(np.uint8)
-            if keys is None:
-                keys, sub = whole * np.uint16(self.ny), part * np.uint8(SUBDIVIDE)
-            else:
-                keys += whole
-                sub += part
+        each point, computed block by block in small buffers that stay in the cache
+        (fresh memory is costly: a tile may hold tens of millions of points)."""
+        n = len(xyz)
+        keys, sub = np.empty(n, dtype=np.uint16), np.empty(n, dtype=np.uint8)
+        size = min(n, KEY_BLOCK)
+        q, whole, part = np.empty(size), np.empty(size, np.uint16), np.empty(size, np.uint8)
+        for lo in range(0, n, KEY_BLOCK):
+            hi = min(lo + KEY_BLOCK, n)
+            m = hi - lo
+            for axis, origin in ((0, self.x0), (1, self.y0)):
+                np.subtract(xyz[lo:hi, axis], origin, out=q[:m])
+                q[:m] *= 1 / self.cell
+                # Cell keys stay in uint16 throughout: nx * ny <= 65535 cannot overflow.
+                np.copyto(whole[:m], q[:m], casting="unsafe")
+                q[:m] -= whole[:m]  # exact: the fraction of the cell, in [0, 1)
+                q[:m] *= SUBDIVIDE
+                np.copyto(part[:m], q[:m], casting="unsafe")
+                if axis == 0:
+                    np.multiply(whole[:m], np.uint16(self.ny), out=keys[lo:hi])
+                    np.multiply(part[:m], np.uint8(SUBDIVIDE), out=sub[lo:hi])
+                else:
+                    keys[lo:hi] += whole[:m]
+                    sub[lo:hi] += part[:m]
         return keys, sub
 
     def in_bounds(self, bounds) -> np.ndarray:

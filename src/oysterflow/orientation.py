@@ -269,17 +269,33 @@ def thin(xyz, density: float = BED_DENSITY, cell: float = 0.05,
     xyz = np.asarray(xyz, dtype=float)
     if not len(xyz):
         return xyz
-    bits = xyz.view(np.uint64)
-    key = bits[:, 0] * _MIX[0]
-    key ^= bits[:, 1] * _MIX[1]
-    key ^= bits[:, 2] * _MIX[2]
     if cloud_density is not None:
         step = int(cloud_density / 1e4 // density)
     else:
-        step = _estimated_step(xyz[key < np.uint64(2**60), :2], density, cell)
+        step = _estimated_step(xyz[_hash_below(xyz, 2**60), :2], density, cell)
     if step <= 1:
         return xyz
-    return xyz[key < np.uint64(2**64 // step)]
+    return xyz[_hash_below(xyz, 2**64 // step)]
+
+
+HASH_BLOCK = 1 << 18  # points hashed at a time (buffers that stay in the cache)
+
+
+def _hash_below(xyz, bound: int) -> np.ndarray:
+    """Mask of the points whose coordinate hash is below ``bound``, block by block."""
+    bits = xyz.view(np.uint64)
+    n = len(xyz)
+    keep = np.empty(n, dtype=bool)
+    key, mixed = np.empty(min(n, HASH_BLOCK), np.uint64), np.empty(min(n, HASH_BLOCK), np.uint64)
+    for lo in range(0, n, HASH_BLOCK):
+        hi = min(lo + HASH_BLOCK, n)
+        k, t = key[:hi - lo], mixed[:hi - lo]
+        np.multiply(bits[lo:hi, 0], _MIX[0], out=k)
+        for axis in (1, 2):
+            np.multiply(bits[lo:hi, axis], _MIX[axis], out=t)
+            k ^= t
+        np.less(k, np.uint64(bound), out=keep[lo:hi])
+    return keep
 
 
 def _estimated_step(sample, density: float, cell: float) -> int:
