@@ -183,6 +183,8 @@ def test_with_outlines_every_point_inside_an_outline_reaches_its_tile_and_few_ot
         row = row_of[t["assignment"][i]]
         assert {(int(p), row) for p in inside} <= got
     assert len(idx) < 0.8 * len(whole)      # the bare reef between shells is not written
+    router = tiling.TileRouter(t, scattered)  # the points sent to any tile, once each
+    assert np.array_equal(router.kept(xyz[:, 0], xyz[:, 1]), np.unique(idx))
 
 
 def test_freehand_outlines_with_holes_and_slivers_keep_every_inside_point():

@@ -109,6 +109,13 @@ class TileRouter:
         """
         return self._route_cells(self._cells(x, y, scales, offsets))
 
+    def kept(self, x, y, scales=(1.0, 1.0), offsets=(0.0, 0.0)) -> np.ndarray:
+        """Indices (ascending) of the points that :meth:`route` sends to any tile."""
+        if not self.layers:
+            return np.empty(0, dtype=np.int64)
+        # a cell held by any halo is held in the first layer
+        return np.flatnonzero(self.layers[0][self._cells(x, y, scales, offsets)] >= 0)
+
     def _cells(self, x, y, scales, offsets) -> np.ndarray:
         """Routing cell of each point; cells beyond every halo map to the empty ring."""
         cell = None

@@ -342,7 +342,7 @@ def read_bounds(parts, bounds, outlines_crs=None, points_crs: str = "check",
                 # the raw integers as floats (exact): laspy's X * scale + offset below
                 x, y = (np.add(columns[k], float(cell["base"][k])) for k in range(2))
                 if transform is None and router is not None:
-                    keep, _ = router.route(x, y, scales[:2], offsets[:2])
+                    keep = router.kept(x, y, scales[:2], offsets[:2])
                     kept = out[:, done:done + len(keep)]
                     np.take(x, keep, out=kept[0])
                     np.take(y, keep, out=kept[1])
