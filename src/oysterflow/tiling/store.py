@@ -198,17 +198,21 @@ def write_part(path, raw: np.ndarray, scales, offsets, cell_size: float = DEFAUL
     key += cy
     key -= y0
     del cx, cy, cells
-    # few cells (the usual case) sort by radix on 16-bit keys
-    order = np.argsort(key.astype(np.uint16) if n and key.max() < 65536 else key, kind="stable")
-    key = key[order]
-    cuts = np.flatnonzero(np.diff(key)) + 1
-    starts, stops = np.r_[0, cuts].astype(np.int64), np.r_[cuts, n].astype(np.int64)
-    if not n:
-        starts = stops = np.zeros(0, dtype=np.int64)
+    if n and key.max() < 65536:  # few cells (the usual case): radix sort, cells counted
+        key = key.astype(np.uint16)
+        order = np.argsort(key, kind="stable")
+        counts = np.bincount(key)
+        cell = np.flatnonzero(counts)
+        counts = counts[cell]
+    else:
+        order = np.argsort(key, kind="stable")
+        cell, counts = np.unique(key[order], return_counts=True)
+    stops = np.cumsum(counts, dtype=np.int64)
+    starts = stops - counts
     table = np.zeros(len(starts), dtype=CELL_TABLE)
-    table["cx"] = key[starts] // ny + x0
-    table["cy"] = key[starts] % ny + y0
-    table["count"] = stops - starts
+    table["cx"] = cell // ny + x0
+    table["cy"] = cell % ny + y0
+    table["count"] = counts
     del key
 
     def encode(c):
