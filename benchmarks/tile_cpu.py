@@ -70,7 +70,10 @@ def compare_tables(a, b) -> str:
     if ta.column("status").to_pylist() != tb.column("status").to_pylist():
         return "status differs"
     diffs = []
+    only = sorted(set(ta.column_names) ^ set(tb.column_names))
     for name in ta.column_names:
+        if name in only:
+            continue
         col = ta.column(name)
         if name == "geometry" or not (col.type.equals("double") or str(col.type).startswith("int")):
             continue
@@ -79,7 +82,8 @@ def compare_tables(a, b) -> str:
         same_nan = np.array_equal(np.isnan(x), np.isnan(y))
         worst = np.nanmax(np.abs(x - y)) if np.isfinite(x).any() else 0.0
         diffs.append(f"{name} {worst:.3g}" + ("" if same_nan else " (NaN differ)"))
-    return "status equal; largest differences: " + ", ".join(diffs)
+    return ("status equal; largest differences: " + ", ".join(diffs)
+            + (f"; columns of one table only: {', '.join(only)}" if only else ""))
 
 
 def main():
@@ -104,6 +108,10 @@ def main():
     decode = bare_decode(clouds)
     print(f"  bare decode: {decode:.2f} CPU-s ({decode / n_points * 1e9:.0f} ns a point)")
     sources = {"baseline": args.baseline, "this": HERE}
+    for name, src in sources.items():
+        commit = subprocess.run(["git", "-C", str(src), "log", "-1", "--format=%h %s"],
+                                capture_output=True, text=True).stdout.strip()
+        print(f"  {name}: {src} ({commit or 'not a git checkout'})")
     beyond = {}
     for name, src in sources.items():
         cpu = 0.0
