@@ -242,16 +242,3 @@ def test_the_surface_lift_tests_outliers_only_where_the_fit_leaves_a_node():
     assert np.isnan(fitted[(edge >= lifting.rim)]).any()
     assert got[1:] == want[1:] and got[0].equals_exact(want[0], 0)
     assert lifted[0] is not None
-
-
-@pytest.mark.parametrize("n", [3, 4, 6, 11, 40])
-def test_the_running_median_is_scipys_median_filter(n):
-    from scipy.ndimage import median_filter
-
-    from oysterflow.lift import running_median
-
-    rng = np.random.default_rng(n)
-    for z in (rng.normal(size=n), rng.integers(0, 3, n).astype(float)):
-        for size in {min(w, n) for w in (3, 5, 7)}:
-            assert np.array_equal(running_median(z, size),
-                                  median_filter(z, size=size, mode="nearest"))

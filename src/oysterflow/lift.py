@@ -27,6 +27,7 @@ from typing import ClassVar
 
 import numpy as np
 import shapely
+from scipy.ndimage import median_filter
 from scipy.spatial import cKDTree
 
 from oysterflow.clean import (
@@ -111,25 +112,7 @@ def height_jumps(z: np.ndarray, jump: float = 0.01, window: int = 5) -> np.ndarr
     """
     if len(z) < 3:
         return np.zeros(len(z), dtype=bool)
-    return np.abs(z - running_median(z, min(window, len(z)))) > jump
-
-
-def running_median(z: np.ndarray, size: int) -> np.ndarray:
-    """Median of the ``size`` values around each one, the ends repeated beyond them.
-
-    As ``scipy.ndimage.median_filter(z, size, mode="nearest")`` (for an even
-    ``size``, the upper of the two middle values, the window one more to the
-    left), without importing scipy.ndimage (a third of a tile job's start-up).
-
-    Examples
-    --------
-    >>> running_median(np.array([1.0, 9.0, 2.0, 3.0, 8.0]), 3).tolist()
-    [1.0, 2.0, 3.0, 3.0, 8.0]
-    """
-    left = size // 2
-    padded = np.concatenate([np.full(left, z[0]), z, np.full(size - 1 - left, z[-1])])
-    windows = np.lib.stride_tricks.sliding_window_view(padded, size)
-    return np.sort(windows, axis=1)[:, left]
+    return np.abs(z - median_filter(z, size=min(window, len(z)), mode="nearest")) > jump
 
 
 def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None,
