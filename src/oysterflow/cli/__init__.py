@@ -17,8 +17,8 @@ import sys
 
 # Read by numpy when it is first imported, below: without it numpy asks the kernel for
 # transparent huge pages on every array of 4 MB or more (madvise), and a kernel that
-# then compacts memory on first touch spent as much system time as the tile job's
-# numpy work saved (docs/benchmarks.md, "Tile job CPU").
+# then compacts memory synchronously on first touch costs the tile jobs much system
+# time (docs/benchmarks.md, "Tile job and partition CPU").
 os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 from oysterflow.errors import OysterflowError  # noqa: E402
