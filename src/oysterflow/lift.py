@@ -41,10 +41,11 @@ from oysterflow.clean import (
 )
 from oysterflow.clip import CellIndex
 from oysterflow.errors import OysterflowError
-from oysterflow.surface import fit_heights
+from oysterflow.surface import fit_heights_many
 
 RADIUS_TO_EDGE = 0.7  # largest fit radius, as a share of the node's distance to the outline
 POISSON_BATCH = 64  # shells per call of the Poisson worker (poisson_heights packs them)
+FIT_BATCH = 256  # shells per call of the surface fit (its array operations, batched)
 
 
 @dataclass(frozen=True)
@@ -166,25 +167,59 @@ def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None
     >>> n, jumps, round(length, 4)
     (11, 0, 0.1118)
     """
+    if fit is not None and fit.method == "surface":
+        return _lift_surface(line, xyz, lifting, outliers, fit, outline)
     nearest = nearest_heights(line, xyz, lifting, outliers)
     if nearest is None:
         return None, 0, 0, np.nan
     nodes, z, covered, plan = nearest
-    if fit is not None and fit.method == "surface":
+    if fit is not None and fit.method == "poisson":
+        fitted = (worker or poisson_heights)([(nodes, xyz, z)], fit)[0]
+        z = np.where(np.isnan(fitted), z, fitted)
+    return line_3d(nodes, z, covered, outline, lifting)
+
+
+def _lift_surface(line, xyz, lifting: Lifting, outliers, fit: Cleaning, outline):
+    """:func:`lift_line` with the local surface fit (:func:`_lift_surfaces` of one shell)."""
+    return _lift_surfaces([(line, xyz, outliers, outline)], lifting, fit)[0]
+
+
+def _lift_surfaces(shells, lifting: Lifting, fit: Cleaning) -> list:
+    """:func:`lift_line` with the local surface fit, of shells ``(line, xyz, outliers,
+    outline)``, all fitted in one :func:`oysterflow.surface.fit_heights_many`.
+
+    A node the fit leaves without a height takes its nearest (inlier) point,
+    as in :func:`nearest_heights`; the others never need it, nor do the nodes
+    within ``lifting.rim`` of the outline, which are not measured: the outlier
+    test and the KD-tree of the whole strip are made only for the few nodes
+    left (none on most shells).
+    """
+    out = [(None, 0, 0, np.nan)] * len(shells)
+    todo, fits = [], []
+    for k, (line, xyz, _, outline) in enumerate(shells):
+        if len(xyz) == 0:
+            continue
+        nodes = densify(line, lifting.step)
         # The fit's disc shrinks near the outline, where the surface bends to the rim.
         edge = _edge_distance(nodes, outline)
         radius = np.clip(RADIUS_TO_EDGE * edge, fit.fit_radius / 8, fit.fit_radius)
         step = thinning(xyz, fit.fit_radius)  # a few dozen points per disc are plenty
-        if step > 1:
-            xyz = xyz[::step]
-            plan = cKDTree(xyz[:, :2], **FAST_BUILD)
-        fitted, _ = fit_heights(nodes, xyz, plan, radius, fit.fit_degree)
-        z = np.where(np.isnan(fitted), z, fitted)
-        covered |= ~np.isnan(fitted)
-    elif fit is not None and fit.method == "poisson":
-        fitted = (worker or poisson_heights)([(nodes, xyz, z)], fit)[0]
-        z = np.where(np.isnan(fitted), z, fitted)
-    return line_3d(nodes, z, covered, outline, lifting)
+        sample = xyz[::step] if step > 1 else xyz
+        plan = cKDTree(sample[:, :2], **FAST_BUILD)
+        todo.append((k, edge, step, plan))
+        fits.append((nodes, sample, plan, radius))
+    heights = fit_heights_many(fits, fit.fit_degree)
+    for (k, edge, step, plan), (nodes, *_), (z, _) in zip(todo, fits, heights, strict=True):
+        _, xyz, outliers, outline = shells[k]
+        covered = ~np.isnan(z)
+        left = np.flatnonzero(~covered & (edge >= lifting.rim))
+        if len(left):
+            if step > 1:
+                plan = cKDTree(xyz[:, :2], **FAST_BUILD)
+            distance, nearest = _nearest(plan, nodes[left], outliers, lifting.corridor)
+            z[left], covered[left] = xyz[nearest, 2], distance <= lifting.corridor
+        out[k] = line_3d(nodes, z, covered, outline, lifting, edge)
+    return out
 
 
 def nearest_heights(line, xyz: np.ndarray, lifting: Lifting, outliers=None):
@@ -205,11 +240,15 @@ def nearest_heights(line, xyz: np.ndarray, lifting: Lifting, outliers=None):
         return None
     nodes = densify(line, lifting.step)
     plan = cKDTree(xyz[:, :2], **FAST_BUILD)
-    if outliers is None:
-        distance, nearest = plan.query(nodes)
-    else:
-        distance, nearest = _nearest_inliers(plan, nodes, outliers, lifting.corridor)
+    distance, nearest = _nearest(plan, nodes, outliers, lifting.corridor)
     return nodes, xyz[nearest, 2], distance <= lifting.corridor, plan
+
+
+def _nearest(plan, nodes, outliers, reach: float):
+    """Distance and index of each node's nearest point, or nearest inlier within ``reach``."""
+    if outliers is None:
+        return plan.query(nodes)
+    return _nearest_inliers(plan, nodes, outliers, reach)
 
 
 def _edge_distance(nodes, outline):
@@ -218,14 +257,16 @@ def _edge_distance(nodes, outline):
     return shapely.distance(outline.boundary, shapely.points(nodes))
 
 
-def line_3d(nodes, z, covered, outline, lifting: Lifting):
+def line_3d(nodes, z, covered, outline, lifting: Lifting, edge=None):
     """The 3D line from the nodes' heights (the tip rule, the jumps, the bridges).
 
-    Nodes within ``lifting.rim`` of ``outline`` and those not ``covered``
-    are not measured; height jumps are dropped; the rest is bridged
-    (:func:`bridge`). Returns what :func:`lift_line` does.
+    Nodes within ``lifting.rim`` of ``outline`` (``edge``: their distances to
+    it, when known) and those not ``covered`` are not measured; height jumps
+    are dropped; the rest is bridged (:func:`bridge`). Returns what
+    :func:`lift_line` does.
     """
-    covered = covered & (_edge_distance(nodes, outline) >= lifting.rim)
+    edge = _edge_distance(nodes, outline) if edge is None else edge
+    covered = covered & (edge >= lifting.rim)
     measured, z = np.flatnonzero(covered), z[covered]
     jumps = height_jumps(z, lifting.jump, lifting.window)
     measured, z = measured[~jumps], z[~jumps]
@@ -362,6 +403,7 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
     index = CellIndex(xyz)
     fit = cleaning if cleaning.method == "surface" else None
     batch = []  # Poisson: shells waiting for one call of the worker
+    fits = []  # surface: shells waiting for one fit
     with Worker(poisson_heights, lean_open3d=True) as worker:
         for i, (outline, line) in enumerate(zip(outlines, lines, strict=True)):
             if outline is None or line is None:
@@ -378,12 +420,26 @@ def lift_shells(xyz: np.ndarray, outlines, lines, cleaning: Cleaning | None = No
                 if len(batch) == POISSON_BATCH:
                     _lift_batch(batch, worker, cleaning, lifting, out)
                     batch = []
+            elif fit is not None:
+                fits.append((i, (line, strip, outliers, outline)))
+                if len(fits) == FIT_BATCH:
+                    _fit_batch(fits, lifting, fit, out)
+                    fits = []
             else:
                 _store(out, i, lift_line(line, strip, lifting, outliers, fit, outline))
             if report is not None and (i + 1) % 200 == 0:
                 report(f"lifted {i + 1} / {n} shells")
         _lift_batch(batch, worker, cleaning, lifting, out)
+        _fit_batch(fits, lifting, fit, out)
     return out
+
+
+def _fit_batch(fits, lifting, fit, out):
+    """Lift shells ``(i, (line, strip, outliers, outline))`` on one surface fit."""
+    if fits:
+        for (i, _), lifted in zip(fits, _lift_surfaces([f for _, f in fits], lifting, fit),
+                                  strict=True):
+            _store(out, i, lifted)
 
 
 def lift_clipped(points, n_points, outlines, lines, cleaning: Cleaning,

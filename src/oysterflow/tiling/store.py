@@ -198,26 +198,25 @@ def write_part(path, raw: np.ndarray, scales, offsets, cell_size: float = DEFAUL
     key += cy
     key -= y0
     del cx, cy, cells
-    # few cells (the usual case) sort by radix on 16-bit keys
-    order = np.argsort(key.astype(np.uint16) if n and key.max() < 65536 else key, kind="stable")
-    key = key[order]
-    cuts = np.flatnonzero(np.diff(key)) + 1
-    starts, stops = np.r_[0, cuts].astype(np.int64), np.r_[cuts, n].astype(np.int64)
-    if not n:
-        starts = stops = np.zeros(0, dtype=np.int64)
+    if n and key.max() < 65536:  # few cells (the usual case): radix sort, cells counted
+        key = key.astype(np.uint16)
+        order = np.argsort(key, kind="stable")
+        counts = np.bincount(key)
+        cell = np.flatnonzero(counts)
+        counts = counts[cell]
+    else:
+        order = np.argsort(key, kind="stable")
+        cell, counts = np.unique(key[order], return_counts=True)
+    stops = np.cumsum(counts, dtype=np.int64)
+    starts = stops - counts
     table = np.zeros(len(starts), dtype=CELL_TABLE)
-    table["cx"] = key[starts] // ny + x0
-    table["cy"] = key[starts] % ny + y0
-    table["count"] = stops - starts
+    table["cx"] = cell // ny + x0
+    table["cy"] = cell % ny + y0
+    table["count"] = counts
     del key
 
     def encode(c):
-        block = raw[:, order[starts[c]:stops[c]]]
-        base = block.min(axis=1)
-        span = block.max(axis=1).astype(np.int64) - base
-        columns = [(block[k] - base[k]).astype(np.uint16 if span[k] < 65536 else np.uint32)
-                   for k in range(3)]
-        return base, [col.itemsize for col in columns], _compress(columns)
+        return _encode(raw, order[starts[c]:stops[c]])
 
     head = dict(header or {}, scales=list(map(float, scales)),
                 offsets=list(map(float, offsets)), cell_size=float(cell_size), points=int(n))
@@ -238,13 +237,25 @@ def write_part(path, raw: np.ndarray, scales, offsets, cell_size: float = DEFAUL
     return n
 
 
-def _compress(columns) -> bytes:
-    """Byte-shuffled columns in one zstd frame (the high bytes of small offsets compress)."""
+def _encode(raw, index):
+    """The block of points ``index`` of ``raw`` (3, n): each column's minimum, its
+    width (2 or 4 bytes) and the byte-shuffled offsets from it in one zstd frame
+    (byte 0 of every offset, then byte 1, ...: the high bytes of small offsets
+    compress)."""
     import pyarrow as pa
 
-    shuffled = b"".join(np.ascontiguousarray(c.view(np.uint8).reshape(-1, c.itemsize).T)
-                        .tobytes() for c in columns)
-    return pa.compress(shuffled, codec=CODEC, asbytes=True)
+    columns = [np.take(raw[k], index) for k in range(3)]  # a cell holds a point or more
+    base = [int(col.min()) for col in columns]
+    widths = [2 if int(col.max()) - b < 65536 else 4 for col, b in zip(columns, base, strict=True)]
+    shuffled = np.empty(len(index) * sum(widths), dtype=np.uint8)
+    planes = iter(shuffled.reshape(-1, len(index)))
+    for col, b, width in zip(columns, base, widths, strict=True):
+        offset = col.view(np.uint32)  # the offsets from the minimum fit in 32 bits
+        offset -= np.uint32(b % 2**32)
+        for _ in range(width):
+            np.copyto(next(planes), offset, casting="unsafe")  # the lowest byte
+            offset >>= 8
+    return base, widths, pa.compress(shuffled, codec=CODEC, asbytes=True)
 
 
 def read_part_table(path):
@@ -327,17 +338,23 @@ def read_bounds(parts, bounds, outlines_crs=None, points_crs: str = "check",
     out = np.empty((3, total))  # an upper bound: pages past the kept points stay untouched
     done = 0
     for path, header, table, transform in selected:
+        scales, offsets = header["scales"], header["offsets"]
         fd = os.open(path, os.O_RDONLY)
         try:
             for cell in table:
-                raw = _decode(fd, path, cell)
+                columns = _decode(fd, path, cell)
+                # the raw integers as floats (exact): laspy's X * scale + offset below
+                x, y = (np.add(columns[k], float(cell["base"][k])) for k in range(2))
                 if transform is None and router is not None:
-                    keep, _ = router.route(raw[0], raw[1], header["scales"][:2],
-                                           header["offsets"][:2])
-                    done += _coordinates(raw[:, keep], header, out[:, done:])
+                    keep = router.kept(x, y, scales[:2], offsets[:2])
+                    kept = out[:, done:done + len(keep)]
+                    np.take(x, keep, out=kept[0])
+                    np.take(y, keep, out=kept[1])
+                    np.add(np.take(columns[2], keep), float(cell["base"][2]), out=kept[2])
+                    done += _coordinates(kept, scales, offsets)
                     continue
-                xyz = np.empty(raw.shape)
-                _coordinates(raw, header, xyz)
+                xyz = np.stack([x, y, np.add(columns[2], float(cell["base"][2]))])
+                _coordinates(xyz, scales, offsets)
                 if transform is not None:
                     xyz = np.ascontiguousarray(transform(xyz.T).T)
                 m = _keep_inside(xyz, bounds, out[:, done:])
@@ -351,8 +368,9 @@ def read_bounds(parts, bounds, outlines_crs=None, points_crs: str = "check",
     return out[:, :done].T
 
 
-def _decode(fd, path, cell) -> np.ndarray:
-    """The raw LAS integers ``(3, count)`` (int64) of one cell block."""
+def _decode(fd, path, cell) -> list:
+    """The offsets of one cell block's raw LAS integers from the cell's minimum (its
+    ``base``): three unsigned integer columns."""
     import pyarrow as pa
 
     count, widths = int(cell["count"]), cell["width"].tolist()
@@ -362,23 +380,25 @@ def _decode(fd, path, cell) -> np.ndarray:
                             asbytes=True)
     except (OSError, ValueError, pa.ArrowException):
         raise OysterflowError(f"{path}: damaged point-store block") from None
-    out = np.empty((3, count), dtype=np.int64)
-    at = 0
-    for k, width in enumerate(widths):
-        shuffled = np.frombuffer(raw, dtype=np.uint8, count=count * width, offset=at)
-        out[k] = np.ascontiguousarray(shuffled.reshape(width, count).T).view(f"<u{width}")[:, 0]
-        out[k] += int(cell["base"][k])
-        at += count * width
-    return out
+    planes = np.frombuffer(raw, dtype=np.uint8).reshape(-1, count)
+    columns, at = [], 0
+    for width in widths:  # byte b of each offset is plane b: put them back together
+        column = planes[at + width - 1].astype(f"<u{width}")
+        for plane in planes[at:at + width - 1][::-1]:
+            column <<= 8
+            column |= plane
+        columns.append(column)
+        at += width
+    return columns
 
 
-def _coordinates(raw, header, out) -> int:
-    """laspy's coordinates ``X * scale + offset`` of raw integers ``(3, m)`` into ``out``."""
-    m = raw.shape[1]
+def _coordinates(raw, scales, offsets) -> int:
+    """laspy's coordinates ``X * scale + offset`` of raw integers ``(3, m)`` (as
+    floats), in place; returns ``m``."""
     for k in range(3):
-        np.multiply(raw[k], header["scales"][k], out=out[k, :m])  # exact below 2**53
-        out[k, :m] += header["offsets"][k]
-    return m
+        raw[k] *= scales[k]  # exact below 2**53
+        raw[k] += offsets[k]
+    return raw.shape[1]
 
 
 def _keep_inside(xyz, bounds, out) -> int:
