@@ -7,7 +7,7 @@ import pytest
 import shapely
 from conftest import length_3d
 
-from oysterflow import geoparquet, synth, tilejob, uncertainty
+from oysterflow import geoparquet, metrics, synth, tilejob, uncertainty
 from oysterflow.cli import main
 from oysterflow.errors import OysterflowError
 
@@ -52,6 +52,7 @@ def reef_tiles(tmp_path):
         of_tile = {k: v[rows] for k, v in columns.items()}
         # each tile job redraws its own ok outlines (oysterflow.tilejob)
         of_tile.update(tilejob.length_spread(reef["outline"][rows], status[rows]))
+        of_tile["feret_length"] = metrics.feret_length(reef["outline"][rows])  # so do they
         geoparquet.write(path, of_tile, lines[rows], CRS)
         paths.append(str(path))
     outlines = tmp_path / "outlines.gpkg"

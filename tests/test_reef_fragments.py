@@ -7,7 +7,7 @@ import pyogrio.raw
 import pytest
 import shapely
 
-from oysterflow import carbonate, geoparquet, synth
+from oysterflow import carbonate, geoparquet, metrics, synth
 from oysterflow.cli import main
 
 CRS = "EPSG:25833"
@@ -37,7 +37,8 @@ def mixed_reef(tmp_path_factory):
     columns = {"shell_id": reef["shell_id"], "status": status,
                "length_2d": shapely.length(reef["true_line"]), "length_3d": l3,
                "area": shapely.area(reef["outline"]), "max_width": reef["width"],
-               "tile": np.full(n, "0_0", dtype=object)}
+               "tile": np.full(n, "0_0", dtype=object),
+               "feret_length": metrics.feret_length(reef["outline"])}  # as a tile job
     geoparquet.write(tmp / "tile.parquet", columns, lines, CRS)
     label = np.where(complete, "complete", "Fragment").astype(object)
     pyogrio.raw.write(tmp / "outlines.gpkg", shapely.to_wkb(reef["outline"]),

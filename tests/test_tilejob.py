@@ -73,6 +73,10 @@ def test_length_3d_within_one_percent_and_independent_of_the_grid(demo):
     assert [a[i]["length_spread"] for i in ids] == [b[i]["length_spread"] for i in ids] \
         == spread.tolist()
     assert 0 < np.median(spread) < 0.005  # m, for a 0.5 mm digitising error
+    # the tile jobs give each outline's Feret length: its largest vertex-pair distance
+    brute = [np.linalg.norm(xy[:, None] - xy[None, :], axis=2).max()
+             for xy in map(shapely.get_coordinates, outlines.values())]
+    np.testing.assert_allclose([a[i]["feret_length"] for i in ids], brute, rtol=1e-12)
 
 
 def _outlines(d):
@@ -106,7 +110,7 @@ def test_clip_then_lift_equals_tile_and_poisson_runs(demo, tmp_path):
     split, g_split, _ = geoparquet.read(tmp_path / "lift.parquet")
     whole, g_whole, _ = geoparquet.read(tmp_path / "tile.parquet")
     for c in ("shell_id", "status", "n_points", "n_nodes", "n_jumps", "length_3d",
-              "length_spread"):
+              "length_spread", "feret_length"):
         assert split.column(c).equals(whole.column(c)), c
     assert all(a.equals_exact(b, 1e-12) for a, b in zip(g_split, g_whole, strict=True))
     # the redrawing's settings are the tile job's: a larger error, a larger spread; none

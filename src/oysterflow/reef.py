@@ -4,10 +4,10 @@ The tile jobs (docs/architecture.md) each write one table of their shells.
 :func:`merge` concatenates them, sorts by ``shell_id``, checks that every
 outline appears exactly once (``ok`` or ``failed:<reason>``), and adds the
 per-shell metrics and flags (:mod:`oysterflow.metrics`), the outline
-attributes (overlap level, convexity, complete shell or fragment), the
-outlines' Feret length and the length intervals (:mod:`oysterflow.uncertainty`),
-from the ``length_spread`` each tile job gave its ok shells: the merge
-redraws no outline.
+attributes (overlap level, convexity, complete shell or fragment) and the
+length intervals (:mod:`oysterflow.uncertainty`), from the ``length_spread``
+each tile job gave its ok shells. The tile jobs also give the outlines' Feret
+length: the merge reads no outline geometry.
 :func:`summary` gives the reef-wide counts and statistics; the length,
 residual and orientation statistics count complete shells only, as the paper's
 1121 complete shells among 10,284 outlined objects (Djuricic et al. 2016,
@@ -134,7 +134,7 @@ def _column(table, name, fill=np.nan):
 
 
 def outline_attributes(outlines, ids, settings: Settings, source="outlines"):
-    """Overlap, convexity and completeness per shell, and the outlines' Feret length.
+    """Overlap, convexity and completeness per shell, as asked.
 
     Parameters
     ----------
@@ -149,16 +149,14 @@ def outline_attributes(outlines, ids, settings: Settings, source="outlines"):
     Returns
     -------
     dict of str -> ndarray
-        One value per row of ``ids``: ``feret_length`` (m) and, as asked,
-        ``overlap``, ``convexity``, ``complete``.
+        One value per row of ``ids``: ``overlap``, ``convexity``, ``complete``.
     """
     from oysterflow.evaluate import match
 
     index = match(ids, outlines.ids)
     found = index >= 0
     at = np.maximum(index, 0)
-    polygons = np.where(found, outlines.polygons[at], None)
-    out = {"feret_length": metrics.feret_length(polygons)}
+    out = {}
     if settings.overlap_field:
         try:
             values = np.asarray(outlines.attributes[settings.overlap_field], dtype=float)
@@ -241,8 +239,7 @@ def shells_table(table, geometry, settings: Settings = Settings(), outlines=None
     settings : Settings
     outlines : oysterflow.outlines.Outlines, optional
         The outline file, read with ``keep_fields=settings.fields``: every
-        outline must then have exactly one row, and the attributes and the
-        Feret length come from it.
+        outline must then have exactly one row, and the attributes come from it.
     source : str
         Names the outline file in errors.
 

@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from oysterflow import metrics
 from oysterflow.errors import OysterflowError
 from oysterflow.progress import progress
 
@@ -87,6 +88,8 @@ def tile_table(tile, outlines, rows, lines2d, lifted):
     columns["length_3d"] = np.where(failed, np.nan, lifted["length_3d"])
     for name, values in outlines.attributes.items():
         columns[name] = values[rows]
+    # here, not in the merge: a rebuild's merge then reads no outline geometry
+    columns["feret_length"] = metrics.feret_length(outlines.polygons[rows])
     geometry = np.where(failed, None, lifted["geometry"])
     return columns, geometry
 
