@@ -71,10 +71,7 @@ def write(path, columns: dict, geometry, crs=None, geometry_column: str = "geome
     """
     geometry = np.asarray(geometry, dtype=object)
     table = _part_table(columns, geometry, wkb, geometry_column)
-    present = geometry[~shapely.is_missing(geometry)]
-    bbox = (shapely.total_bounds(present) if len(present) and not shapely.is_empty(present).all()
-            else None)
-    geo = _geo_metadata(geometry_column, _geometry_types(geometry), bbox, crs)
+    geo = _geo_metadata(geometry_column, _geometry_types(geometry), _bbox(geometry), crs)
     write_table(path, table.replace_schema_metadata({GEO_KEY: geo}))
 
 
@@ -117,9 +114,9 @@ class Writer:
                                            store_schema=False)
         self._writer.write_table(table)
         self._kinds.update(_geometry_types(geometry))
-        present = geometry[~shapely.is_missing(geometry)]
-        if len(present) and not shapely.is_empty(present).all():
-            self._bounds.append(shapely.total_bounds(present))
+        bbox = _bbox(geometry)
+        if bbox is not None:
+            self._bounds.append(bbox)
 
     def close(self) -> None:
         """Write the metadata and rename the file into place (after one part
@@ -143,6 +140,14 @@ class Writer:
             if self._writer is not None:
                 self._writer.close()
             self._stack.__exit__(kind, value, traceback)
+
+
+def _bbox(geometry):
+    """(xmin, ymin, xmax, ymax) of the present, non-empty geometries; None without any."""
+    present = geometry[~shapely.is_missing(geometry)]
+    if len(present) and not shapely.is_empty(present).all():
+        return shapely.total_bounds(present)
+    return None
 
 
 def _part_table(columns, geometry, wkb, geometry_column):
