@@ -11,7 +11,13 @@ import shapely
 
 from oysterflow import geoparquet, synth
 from oysterflow.errors import OysterflowError
-from oysterflow.outlines import polygons_from_wkb, read_outlines, validate, write_vector
+from oysterflow.outlines import (
+    polygons_from_wkb,
+    read_features,
+    read_outlines,
+    validate,
+    write_vector,
+)
 
 CRS = "EPSG:25833"
 
@@ -318,3 +324,39 @@ def test_the_command_measures_an_outline_drawn_with_an_open_ring(tmp_path):
     assert table.column("status").to_pylist() == ["ok", "ok"]
     closed, opened = table.column("length_2d").to_pylist()
     assert opened == pytest.approx(closed, abs=1e-9)
+
+
+@pytest.mark.parametrize("fmt", ["gpkg", "parquet"])
+def test_reading_some_ids_gives_their_outlines_as_the_whole_read_does(hostile, tmp_path, fmt):
+    # hostile outlines among good ones: each read alone is validated as in the whole file
+    shells = synth.reef(12, seed=5)
+    geoms = np.r_[shells["outline"], read_features(hostile)["geometry"]]
+    ids = np.arange(100, 100 + len(geoms))
+    path = tmp_path / f"mixed.{fmt}"
+    if fmt == "parquet":
+        geoparquet.write(path, {"shell_id": ids, "level": ids % 4}, geoms, crs=CRS)
+    else:
+        write_vector(path, geoms, {"shell_id": ids, "level": ids % 4}, crs=CRS)
+    every = read_outlines(path, keep_fields=["level"])
+    wanted = [every.ids[k] for k in (15, 2, 13, 18, 14)] + [999]  # 999: no such outline
+    some = read_outlines(path, keep_fields=["level"], ids=np.array(wanted, dtype=float))
+    rows = [k for k, v in enumerate(every.ids) if v in wanted]  # the file's order
+    assert some.ids.tolist() == every.ids[rows].tolist()
+    assert some.status.tolist() == every.status[rows].tolist()
+    assert "failed:self_intersection" in some.status and "failed:empty_geometry" in some.status
+    assert some.flags.tolist() == every.flags[rows].tolist()
+    assert some.attributes["level"].tolist() == every.attributes["level"][rows].tolist()
+    for a, b in zip(some.polygons, every.polygons[rows], strict=True):
+        assert (a is None and b is None) or shapely.equals_exact(a, b, 0)
+    assert len(read_outlines(path, ids=[])) == 0
+    # the whole file's ids are checked all the same
+    write_vector(tmp_path / "dup.gpkg", geoms[:3], {"shell_id": np.array([1, 2, 1])}, crs=CRS)
+    with pytest.raises(OysterflowError, match="duplicate"):
+        read_outlines(tmp_path / "dup.gpkg", ids=[2])
+
+
+def test_ids_and_fields_without_the_geometry(hostile):
+    features = read_features(hostile, keep_fields="all", geometry=False)
+    assert features["geometry"] is None
+    assert features["ids"].tolist() == read_outlines(hostile).ids.tolist()
+    assert features["crs"].to_epsg() == 25833

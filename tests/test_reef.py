@@ -197,22 +197,29 @@ def test_orientation_statistics_count_complete_shells_only():
 
 def test_the_library_merges_without_the_command(reef_tiles):
     from oysterflow import reef
-    from oysterflow.outlines import read_outlines
+    from oysterflow.outlines import read_features
 
     tmp, paths, reef_, arch, l3 = reef_tiles
     table, geometry, _ = reef.read_tiles(paths)
     settings = reef.Settings(overlap_field="overlap")
-    outlines = read_outlines(tmp / "outlines.gpkg", keep_fields=settings.fields)
+    # the ids and fields of the outline file, no geometry
+    features = read_features(tmp / "outlines.gpkg", keep_fields=settings.fields,
+                             geometry=False)
+    assert features["geometry"] is None
+    outline = (features["ids"], features["attributes"])
     # tiles run with uncertainty_draws 0 have no length_spread: no intervals
     table = table.drop_columns(["length_spread"])
-    columns, lines = reef.shells_table(table, geometry, settings, outlines)
+    columns, lines = reef.shells_table(table, geometry, settings, *outline)
     order = np.argsort(reef_["shell_id"])
     assert np.asarray(columns["shell_id"]).tolist() == reef_["shell_id"][order].tolist()
+    np.testing.assert_array_equal(columns["overlap"], reef_["overlap"][order])
     np.testing.assert_allclose(columns["feret_length"],
                                reef_["length"][order], rtol=0.1)
     assert "length_2d_lo" not in columns
     with pytest.raises(OysterflowError, match="no row"):
-        reef.shells_table(table.slice(0, 50), geometry[:50], settings, outlines)
+        reef.shells_table(table.slice(0, 50), geometry[:50], settings, *outline)
+    with pytest.raises(OysterflowError, match="need the outlines"):
+        reef.shells_table(table, geometry, settings)
 
 
 def test_settings_refuse_a_single_draw():

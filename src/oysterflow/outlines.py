@@ -89,7 +89,7 @@ def check_crs(crs, what: str = "outlines"):
 
 
 def read_outlines(path, layer=None, id_field: str | None = None, keep_fields=(),
-                  bbox=None) -> Outlines:
+                  bbox=None, ids=None) -> Outlines:
     """Read and validate the shell outlines of a vector file.
 
     Parameters
@@ -107,17 +107,21 @@ def read_outlines(path, layer=None, id_field: str | None = None, keep_fields=(),
     bbox : (xmin, ymin, xmax, ymax), optional
         Read only the outlines whose envelope meets this box (a spatial-index
         query where the format has one, e.g. GeoPackage).
+    ids : sequence, optional
+        Read only the outlines of these ids (matched by value), in the file's
+        order; the ids of the whole file are still checked. Each outline is
+        validated alone, so it is the same as in a read of the whole file.
 
     Returns
     -------
     Outlines
     """
-    features = read_outline_features(path, layer, id_field, keep_fields, bbox=bbox)
+    features = read_outline_features(path, layer, id_field, keep_fields, bbox=bbox, ids=ids)
     return validated(features, slice(None))
 
 
 def read_outline_features(path, layer=None, id_field: str | None = None, keep_fields=(),
-                          bbox=None, crs_checked=True) -> dict:
+                          bbox=None, crs_checked=True, ids=None) -> dict:
     """The features of an outline file, checked at the layer level (ids, fields,
     CRS, a polygon layer) but not yet parsed nor validated: ``geometry`` holds
     WKB where the layer declares polygons. :func:`validated` turns any range of
@@ -137,10 +141,11 @@ def read_outline_features(path, layer=None, id_field: str | None = None, keep_fi
         still holds WKB.
     """
     features = read_features(path, layer, id_field, keep_fields, bbox=bbox, parse=False,
-                             crs_checked=crs_checked)
+                             crs_checked=crs_checked, ids=ids)
     if features["wkb"] and "polygon" not in (features["meta"].get("geometry_type") or "").lower():
         features["geometry"], features["wkb"] = from_wkb(features["geometry"]), False
-    if not features["wkb"]:
+    if not features["wkb"] and (ids is None or len(features["ids"])):
+        # (of the outlines read: none asked for, none to check)
         _check_polygonal_layer(features["meta"], features["geometry"], path)
     return features
 
@@ -234,9 +239,15 @@ def from_wkb(wkb):
 
 
 def read_features(path, layer=None, id_field=None, keep_fields=(), what="outlines", bbox=None,
-                  parse=True, crs_checked=True):
+                  parse=True, crs_checked=True, geometry=True, ids=None):
     """Read the features of a vector file with their ids, checked for
     uniqueness, the fields asked for and the (metric) CRS.
+
+    With ``geometry=False`` no geometry is read (``geometry`` is None): the
+    ids and fields of a file cost a fraction of its polygons. With ``ids``
+    (matched by value, :func:`oysterflow.evaluate.match`), only the features
+    of these ids are returned, in the file's order; the ids of the whole file
+    are read and checked first.
 
     Returns
     -------
@@ -250,22 +261,30 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
     path = Path(path)
     if not path.exists():
         raise OysterflowError(f"{what} file not found: {path}")
-    meta, fids, geometry, field_data, wkb = _read_features(path, layer, what, bbox)
-    if wkb and parse:
-        geometry, wkb = from_wkb(geometry), False
+    meta, fids, shapes, field_data, wkb = _read_features(
+        path, layer, what, bbox, geometry=geometry and ids is None)
     fields = list(meta["fields"])
     values = dict(zip(fields, field_data, strict=True))
-    ids, id_name = _ids(values, fids, meta, id_field, path)
-    _check_unique(ids, id_name, path)
+    all_ids, id_name = _ids(values, fids, meta, id_field, path)
+    _check_unique(all_ids, id_name, path)
     if isinstance(keep_fields, str) and keep_fields == "all":
         keep_fields = [f for f in fields if f != id_name]
     missing = [f for f in keep_fields if f not in values]
     if missing:
         raise OysterflowError(f"{path} has no field(s) {missing}; its fields are {fields}")
+    if ids is not None:
+        from oysterflow.evaluate import match
+
+        rows = np.flatnonzero(match(all_ids, np.asarray(ids)) >= 0)
+        all_ids, values = all_ids[rows], {f: np.asarray(v)[rows] for f, v in values.items()}
+        if geometry:
+            shapes, wkb = _read_rows(path, layer, what, bbox, fids, rows)
+    if wkb and parse:
+        shapes, wkb = from_wkb(shapes), False
     return {
-        "ids": ids,
+        "ids": all_ids,
         "id_field": id_name,
-        "geometry": geometry,
+        "geometry": shapes,
         "wkb": wkb,
         "attributes": {f: np.asarray(values[f]) for f in keep_fields},
         "crs": check_crs(meta["crs"], what) if crs_checked else meta["crs"],
@@ -273,33 +292,56 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
     }
 
 
-def _read_features(path, layer, what, bbox=None):
+def _is_geoparquet(path) -> bool:
+    return path.suffix.lower() in (".parquet", ".geoparquet")
+
+
+def _read_features(path, layer, what, bbox=None, geometry=True):
     """(meta, fids, geometry, field_data, wkb), as pyogrio.raw.read returns
-    them (geometry as WKB, ``wkb`` True), or GeoParquet's, parsed.
+    them (geometry as WKB, ``wkb`` True; None without ``geometry``), or
+    GeoParquet's, parsed.
 
     GeoParquet is read with pyarrow: GDAL builds without the Parquet driver
     (such as pyogrio's wheels) are common.
     """
-    if path.suffix.lower() in (".parquet", ".geoparquet"):
+    if _is_geoparquet(path):
         from oysterflow import geoparquet
 
-        table, geometry, crs = geoparquet.read(path)
+        table, shapes, crs = geoparquet.read(path)
         meta = {"fields": table.column_names, "crs": crs, "fid_column": None,
                 "geometry_type": None}
         columns = [table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names]
         if bbox is not None:
-            near = shapely.intersects(shapely.envelope(geometry), shapely.box(*bbox))
-            geometry, columns = geometry[near], [c[near] for c in columns]
-        return meta, None, geometry, columns, False
+            near = shapely.intersects(shapely.envelope(shapes), shapely.box(*bbox))
+            shapes, columns = shapes[near], [c[near] for c in columns]
+        return meta, None, shapes if geometry else None, columns, False
     import pyogrio
     try:
         meta, fids, wkb, field_data = pyogrio.raw.read(
-            path, layer=layer, return_fids=True, bbox=None if bbox is None else tuple(bbox))
+            path, layer=layer, return_fids=True, bbox=None if bbox is None else tuple(bbox),
+            read_geometry=geometry)
     except pyogrio.errors.DataLayerError as exc:
         raise OysterflowError(f"cannot read layer {layer!r} of {path}: {exc}") from None
     except pyogrio.errors.DataSourceError as exc:
         raise OysterflowError(f"cannot read {what} from {path}: {exc}") from None
-    return meta, fids, wkb, field_data, True
+    return meta, fids, wkb, field_data, geometry
+
+
+def _read_rows(path, layer, what, bbox, fids, rows):
+    """The geometry of the features at ``rows`` of a first read (of ``bbox``) that
+    gave ``fids``: ``(geometry, wkb)``, WKB read by feature id where GDAL reads
+    the file."""
+    if _is_geoparquet(path):  # read whole: pyarrow reads a column at once
+        return _read_features(path, layer, what, bbox)[2][rows], False
+    import pyogrio
+
+    if not len(rows):
+        return np.empty(0, dtype=object), True
+    _, got, wkb, _ = pyogrio.raw.read(path, layer=layer, fids=fids[rows], columns=[],
+                                      return_fids=True)
+    # GDAL gives the features in the order asked, or in its own: put them in ours
+    order = np.argsort(got, kind="stable")[np.searchsorted(np.sort(got), fids[rows])]
+    return np.asarray(wkb, dtype=object)[order], True
 
 
 def _ids(values, fids, meta, id_field, path):

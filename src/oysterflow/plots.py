@@ -372,8 +372,11 @@ def reef_map(outlines=None, lines=None, classes=None, tiles=None, tile_ids=None,
         polys = _pieces(shapely.get_exterior_ring(outlines[present]), origin, pixel)
         # Flagged outlines get a light tint of the flag's colour and its edge,
         # so their central line (drawn in the full colour) stays visible.
-        faces = [to_rgba(COLORS[k], 0.3) if k != "ok" else "#e8dcc2" for k in kind[present]]
-        edges = [COLORS[k] if k != "ok" else "#8c6d46" for k in kind[present]]
+        names, which = np.unique(kind[present].astype(str), return_inverse=True)
+        faces = np.array([to_rgba(COLORS[k], 0.3) if k != "ok" else to_rgba("#e8dcc2")
+                          for k in names]).reshape(-1, 4)[which.ravel()]
+        edges = np.array([to_rgba(COLORS[k] if k != "ok" else "#8c6d46")
+                          for k in names]).reshape(-1, 4)[which.ravel()]
         ax.add_collection(PolyCollection(polys, facecolors=faces, edgecolors=edges, lw=0.6))
     if lines is not None:
         lines = np.asarray(lines, dtype=object)
@@ -477,8 +480,11 @@ def qa_gallery(shells, outlines=None, n: int = GALLERY_SIZE, columns: int = 6) -
         ax = fig.add_subplot(rows, columns, k + 1)
         outline = None if outlines is None else outlines[i]
         if outline is not None:
-            xy = np.asarray(outline.exterior.coords)
-            ax.fill(xy[:, 0], xy[:, 1], facecolor="#e8dcc2", edgecolor="#8c6d46", lw=1)
+            # a collection, not ax.fill: the panel's limits come from _scale_bar, and
+            # a patch would walk its hundreds of vertices to update them
+            ax.add_collection(PolyCollection([np.asarray(outline.exterior.coords)],
+                                             facecolors="#e8dcc2", edgecolors="#8c6d46",
+                                             lw=1), autolim=False)
         line = lines[i]
         if line is not None:
             xy = shapely.get_coordinates(line)

@@ -133,13 +133,17 @@ def _column(table, name, fill=np.nan):
     return np.full(table.num_rows, fill)
 
 
-def outline_attributes(outlines, ids, settings: Settings, source="outlines"):
+def outline_attributes(outline_ids, fields, ids, settings: Settings, source="outlines"):
     """Overlap, convexity and completeness per shell, as asked.
 
     Parameters
     ----------
-    outlines : oysterflow.outlines.Outlines
-        Read with ``keep_fields=settings.fields``.
+    outline_ids : array
+        The ids of the outline file.
+    fields : dict of str -> ndarray
+        Its fields ``settings.fields``, one value per outline
+        (:func:`oysterflow.outlines.read_features` with ``keep_fields=settings.fields``;
+        no geometry is needed).
     ids : array
         The shell ids of the tile tables' rows.
     settings : Settings
@@ -150,26 +154,33 @@ def outline_attributes(outlines, ids, settings: Settings, source="outlines"):
     -------
     dict of str -> ndarray
         One value per row of ``ids``: ``overlap``, ``convexity``, ``complete``.
+
+    Examples
+    --------
+    >>> attrs = outline_attributes(np.array([1, 2]), {"level": np.array([0, 3])},
+    ...                            np.array([2, 5]), Settings(overlap_field="level"))
+    >>> attrs["overlap"].tolist()
+    [3.0, nan]
     """
     from oysterflow.evaluate import match
 
-    index = match(ids, outlines.ids)
+    index = match(ids, outline_ids)
     found = index >= 0
     at = np.maximum(index, 0)
     out = {}
     if settings.overlap_field:
         try:
-            values = np.asarray(outlines.attributes[settings.overlap_field], dtype=float)
+            values = np.asarray(fields[settings.overlap_field], dtype=float)
         except (TypeError, ValueError):
             raise OysterflowError(f"{source}: overlap field {settings.overlap_field!r} must "
                                   "hold numbers (levels 0-3)") from None
         out["overlap"] = np.where(found, values[at], np.nan)
     if settings.convexity_field:
-        values = np.asarray(outlines.attributes[settings.convexity_field], dtype=object)
+        values = np.asarray(fields[settings.convexity_field], dtype=object)
         out["convexity"] = np.where(found, values[at], None)
     if settings.complete_field:
         try:
-            complete = metrics.complete_mask(outlines.attributes[settings.complete_field],
+            complete = metrics.complete_mask(fields[settings.complete_field],
                                              f"{source}: field {settings.complete_field!r}")
         except ValueError as exc:
             raise OysterflowError(str(exc)) from None
@@ -228,8 +239,8 @@ def intervals(columns) -> dict:
                                  np.asarray(spread, dtype=float))
 
 
-def shells_table(table, geometry, settings: Settings = Settings(), outlines=None,
-                 source="outlines"):
+def shells_table(table, geometry, settings: Settings = Settings(), outline_ids=None,
+                 fields=None, source="outlines"):
     """The reef-wide shells table from the concatenated tile tables.
 
     Parameters
@@ -237,9 +248,12 @@ def shells_table(table, geometry, settings: Settings = Settings(), outlines=None
     table, geometry
         :func:`read_tiles`'s table and central lines.
     settings : Settings
-    outlines : oysterflow.outlines.Outlines, optional
-        The outline file, read with ``keep_fields=settings.fields``: every
-        outline must then have exactly one row, and the attributes come from it.
+    outline_ids : array, optional
+        The ids of the outline file: every outline must then have exactly
+        one row (``ok`` or ``failed:<reason>``, as its tile gave it).
+    fields : dict of str -> ndarray, optional
+        The outline file's fields ``settings.fields``, one value per id of
+        ``outline_ids``: the attributes come from them.
     source : str
         Names the outline file in errors.
 
@@ -251,12 +265,12 @@ def shells_table(table, geometry, settings: Settings = Settings(), outlines=None
     geometry : ndarray
         In shell_id order.
     """
-    if settings.fields and outlines is None:
+    if settings.fields and outline_ids is None:
         raise OysterflowError("the overlap, convexity and complete fields need the outlines")
     ids = table.column("shell_id").to_numpy(zero_copy_only=False)
-    attributes = {} if outlines is None else outline_attributes(outlines, ids, settings,
-                                                                source)
-    check_complete(ids, None if outlines is None else outlines.ids)
+    attributes = ({} if outline_ids is None
+                  else outline_attributes(outline_ids, fields or {}, ids, settings, source))
+    check_complete(ids, outline_ids)
     columns, geometry = merge(table, geometry, attributes, settings.curved_threshold)
     if "length_spread" in columns:
         columns.update(intervals(columns))

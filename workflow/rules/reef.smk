@@ -1,5 +1,8 @@
 # Reef-wide results: the merged shells table and summary, the comparison with
 # reference lines, carbonate production, and the report's figures.
+#
+# OMP_NUM_THREADS={threads}: numpy's OpenBLAS otherwise starts a thread per core
+# when it is imported, which costs each of these short jobs about 0.1 CPU-s.
 
 
 rule merge:
@@ -29,7 +32,7 @@ rule merge:
         mem_mb=4000,
         runtime=30,
     shell:
-        "oysterflow merge {input.tables} -o {output.shells} --summary {output.summary}"
+        "OMP_NUM_THREADS={threads} oysterflow merge {input.tables} -o {output.shells} --summary {output.summary}"
         " --outlines {input.outlines} {params.outline_options} {params.metric_options}"
         " > {log} 2>&1"
 
@@ -62,7 +65,7 @@ rule evaluate:
         mem_mb=4000,
         runtime=30,
     shell:
-        "oysterflow evaluate {input.shells} --reference {input.reference}"
+        "OMP_NUM_THREADS={threads} oysterflow evaluate {input.shells} --reference {input.reference}"
         " --outlines {input.outlines} {params.outline_options} {params.options}"
         " --out-dir {params.out_dir} > {log} 2>&1"
 
@@ -83,7 +86,7 @@ rule carbonate:
         mem_mb=2000,
         runtime=10,
     shell:
-        "oysterflow carbonate {input} -o {output} {params.options} > {log} 2>&1"
+        "OMP_NUM_THREADS={threads} oysterflow carbonate {input} -o {output} {params.options} > {log} 2>&1"
 
 
 # One job per figure, so that they run side by side; each reads only what it draws.
@@ -110,5 +113,5 @@ rule plots:
         mem_mb=2000,
         runtime=10,
     shell:
-        "MPLBACKEND=Agg oysterflow plots {input.shells} --out-dir {params.out_dir}"
+        "MPLBACKEND=Agg OMP_NUM_THREADS={threads} oysterflow plots {input.shells} --out-dir {params.out_dir}"
         " --figure {wildcards.figure} {params.options} > {log} 2>&1"

@@ -35,7 +35,7 @@ rule tiles:
         mem_mb=2000,
         runtime=10,
     shell:
-        "oysterflow tiles {input} -o {output} {params.tile_size}"
+        "OMP_NUM_THREADS={threads} oysterflow tiles {input} -o {output} {params.tile_size}"
         " {params.outline_options} > {log} 2>&1"
 
 

@@ -14,6 +14,9 @@ from oysterflow import reef
 from oysterflow.cli import options
 from oysterflow.errors import OysterflowError
 
+# its files are renamed into place when run returns, and no thread is left
+QUICK_EXIT = True
+
 
 def add_arguments(parser):
     parser.add_argument("tables", nargs="+", help="per-tile GeoParquet tables")
@@ -35,13 +38,15 @@ def run(args):
         raise OysterflowError("--overlap-field, --convexity-field and --complete-field need "
                               "--outlines")
     table, geometry, crs = reef.read_tiles(args.tables)
-    outlines = None
+    outline_ids = fields = None
     if args.outlines:
-        from oysterflow.outlines import read_outlines
+        from oysterflow.outlines import read_features
 
-        outlines = read_outlines(args.outlines, args.layer, args.id_field,
-                                 keep_fields=settings.fields)
-    columns, geometry = reef.shells_table(table, geometry, settings, outlines,
+        # the ids and fields only: each tile table gave its outlines' status
+        features = read_features(args.outlines, args.layer, args.id_field,
+                                 keep_fields=settings.fields, geometry=False)
+        outline_ids, fields = features["ids"], features["attributes"]
+    columns, geometry = reef.shells_table(table, geometry, settings, outline_ids, fields,
                                           source=args.outlines)
     geoparquet.write(args.output, columns, geometry, crs)
     rows = reef.summary(columns)

@@ -3,11 +3,14 @@
 
 Writes the report's figures as PNG (names in :data:`oysterflow.figures.FIGURES`); the buffer
 accuracy figure only with ``--evaluation`` (the folder written by
-``oysterflow evaluate``).
+``oysterflow evaluate``). The workflow runs one job per figure: each reads
+only what its figure draws (the central lines and the outlines only for the
+map and the gallery, which reads the outlines of its own shells alone).
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +19,11 @@ from oysterflow import geoparquet, plots, reef
 from oysterflow.cli import options
 from oysterflow.errors import OysterflowError
 from oysterflow.figures import EVALUATION_FIGURES, FIGURES
+
+# the PNG files are renamed into place when run returns, and no thread is left
+QUICK_EXIT = True
+# the figures that draw the central lines (and the outlines, with --outlines)
+GEOMETRY_FIGURES = ("reef_map", "qa_gallery")
 
 
 def add_arguments(parser):
@@ -39,11 +47,31 @@ def add_arguments(parser):
                         "runs one job per figure)")
 
 
-def read_shells(path):
-    """Columns of a shells table as numpy arrays, geometry included."""
-    table, geometry, _ = geoparquet.read(path)
-    shells = {name: table.column(name).to_numpy(zero_copy_only=False)
-              for name in table.column_names}
+def read_columns(path, geometry: bool = True):
+    """The columns of a GeoParquet file as numpy arrays; its geometry (shapely,
+    under ``geometry``) only when asked. Its CRS is not read: a figure has no
+    use for it, and pyproj takes a share of a figure job's start-up."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    import shapely
+
+    try:
+        f = pq.ParquetFile(path)
+        meta = f.schema_arrow.metadata or {}
+        name = json.loads(meta[geoparquet.GEO_KEY])["primary_column"]
+        names = [c for c in f.schema_arrow.names if geometry or c != name]
+        table = f.read(columns=names)
+    except (OSError, pa.ArrowInvalid, KeyError, ValueError) as exc:
+        raise OysterflowError(f"cannot read GeoParquet file {path}: {exc}") from None
+    out = {c: table.column(c).to_numpy(zero_copy_only=False) for c in names if c != name}
+    if geometry:
+        out["geometry"] = shapely.from_wkb(table.column(name).to_numpy(zero_copy_only=False))
+    return out
+
+
+def read_shells(path, geometry: bool = True):
+    """Columns of a shells table as numpy arrays, the central lines with ``geometry``."""
+    shells = read_columns(path, geometry)
     for name in ("shell_id", "status", "length_2d"):
         if name not in shells:
             raise OysterflowError(f"{path} has no {name!r} column; is it oysterflow merge's "
@@ -52,27 +80,39 @@ def read_shells(path):
     for name in ("length_3d", "residual", "rel_residual", "azimuth", "area", "feret_length",
                  "yaw_to_bed"):
         shells.setdefault(name, np.full(n, np.nan))
-    shells["geometry"] = geometry
     return shells
 
 
+def shell_outlines(args, shell_ids, rows=None):
+    """The validated outline of each shell (None where it has none), read from
+    ``--outlines``; with ``rows``, only those shells' outlines are read."""
+    from oysterflow.evaluate import match
+    from oysterflow.outlines import read_outlines
+
+    o = read_outlines(args.outlines, args.layer, args.id_field,
+                      ids=None if rows is None else shell_ids[rows])
+    index = match(shell_ids, o.ids)
+    return np.where(index >= 0, o.polygons[np.maximum(index, 0)], None)
+
+
 def run(args):
-    import pyarrow.parquet as pq
-
-    shells = read_shells(args.shells)
+    names = list(dict.fromkeys(args.figure or list(FIGURES) + (
+        list(EVALUATION_FIGURES) if args.evaluation else [])))
+    missing = sorted(set(names) - set(FIGURES) - set(EVALUATION_FIGURES if args.evaluation
+                                                     else ()))
+    if missing:
+        raise OysterflowError(f"{missing[0]} needs --evaluation")
+    buffers = read_buffers(args.evaluation) if "buffer_accuracy" in names else None
+    shells = read_shells(args.shells, geometry=bool(set(names) & set(GEOMETRY_FIGURES)))
     outlines = None
-    if args.outlines:
-        from oysterflow.evaluate import match
-        from oysterflow.outlines import read_outlines
-
-        o = read_outlines(args.outlines, args.layer, args.id_field)
-        index = match(shells["shell_id"], o.ids)
-        outlines = np.where(index >= 0, o.polygons[np.maximum(index, 0)], None)
+    if args.outlines and set(names) & set(GEOMETRY_FIGURES):
+        # the gallery alone needs only the outlines of the shells it shows
+        rows = None if "reef_map" in names else plots.suspicious(shells)[0]
+        outlines = shell_outlines(args, shells["shell_id"], rows)
     tiles = tile_ids = None
-    if args.tiles:
-        table, tiles, _ = geoparquet.read(args.tiles)
-        tile_ids = (table.column("tile").to_numpy(zero_copy_only=False)
-                    if "tile" in table.column_names else None)
+    if args.tiles and "reef_map" in names:
+        index = read_columns(args.tiles)
+        tiles, tile_ids = index["geometry"], index.get("tile")
     figures = {
         "size_frequency": lambda: plots.size_frequency(plots.complete_only(shells, "length_2d"),
                                                        plots.complete_only(shells, "length_3d"),
@@ -89,20 +129,20 @@ def run(args):
         "feret_length": lambda: plots.feret_length(shells),
         "yaw_rose": lambda: plots.yaw_rose(plots.complete_only(shells, "azimuth"),
                                            plots.complete_only(shells, "yaw_to_bed")),
+        "buffer_accuracy": lambda: plots.buffer_accuracy(buffers),
     }
-    if args.evaluation:
-        path = Path(args.evaluation) / "buffers.parquet"
-        if not path.exists():
-            raise OysterflowError(f"{path} not found; run oysterflow evaluate first")
-        buffers = pq.read_table(path).to_pydict()
-        figures["buffer_accuracy"] = lambda: plots.buffer_accuracy(buffers)
-    if args.figure:
-        missing = sorted(set(args.figure) - set(figures))
-        if missing:
-            raise OysterflowError(f"{missing[0]} needs --evaluation")
-        figures = {name: figures[name] for name in args.figure}
     out = Path(args.out_dir)
-    for name, draw in figures.items():
-        plots.save(draw(), out / f"{name}.png")
-    print(f"{len(figures)} figures written to {out}/: {', '.join(figures)}")
+    for name in names:
+        plots.save(figures[name](), out / f"{name}.png")
+    print(f"{len(names)} figures written to {out}/: {', '.join(names)}")
     return 0
+
+
+def read_buffers(folder):
+    """The buffer table of ``oysterflow evaluate`` (``buffers.parquet``) as lists."""
+    import pyarrow.parquet as pq
+
+    path = Path(folder) / "buffers.parquet"
+    if not path.exists():
+        raise OysterflowError(f"{path} not found; run oysterflow evaluate first")
+    return pq.ParquetFile(path).read().to_pydict()

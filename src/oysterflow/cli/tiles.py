@@ -16,6 +16,9 @@ from oysterflow.cli import options
 from oysterflow.pointcloud import progress
 from oysterflow.tiling import DEFAULT_MARGIN, DEFAULT_TILE_SIZE
 
+# its files are renamed into place when run returns, and no thread is left
+QUICK_EXIT = True
+
 
 def tile_size(text: str):
     """``auto`` or a positive side, m."""
