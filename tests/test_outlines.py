@@ -205,7 +205,8 @@ def test_the_command_reads_and_writes_without_pandas(tmp_path):
     write_vector(path, np.array([outline], dtype=object), {"shell_id": np.array([1])}, crs=CRS)
     argv = ["oysterflow", "tiles", str(path), "-o", str(tmp_path / "t.parquet"), "--tile-size", "1"]
     script = ("import sys\n"
-              "from oysterflow.cli import entry_point\n"
+              "from oysterflow.cli import entry_point, tiles\n"
+              "tiles.QUICK_EXIT = False  # return, to print what was imported\n"
               f"sys.argv = {argv!r}\n"
               "code = entry_point()\n"
               "names = {m.split('.')[0] for m in sys.modules}\n"

@@ -301,6 +301,12 @@ FIGURE_INPUTS = {
 }
 
 
+def plot_priority(wildcards):
+    """The figures that draw outlines (the map, the gallery) cost the most: they
+    start first, so that on few cores neither is left to run alone at the end."""
+    return int("outlines" in FIGURE_INPUTS.get(wildcards.figure, ()))
+
+
 def plot_inputs(wildcards):
     """One figure's inputs; the outline file by content (ancient: the tiles decide)."""
     inputs = {"shells": f"{RESULTS}/shells.parquet"}

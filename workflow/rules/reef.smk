@@ -106,6 +106,7 @@ rule plots:
         caption=figure_caption,
     log:
         "logs/plots/{figure}.log",
+    priority: plot_priority
     threads: 1
     conda:
         "../envs/oysterflow.yaml"
