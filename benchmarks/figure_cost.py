@@ -3,9 +3,11 @@
 Takes the results of a reef_scale.py run (``--keep``; by default the 1/4 reef,
 2571 shells), copies its shells, outlines and tiles side by side ``--copies``
 times (4: 10,284 shells, Stetten's count), and runs each figure as the
-workflow does (one ``oysterflow plots --figure NAME`` process). Prints each
-job's wall and CPU time, and the CPU of a figure job's start-up alone (the
-interpreter and the command's imports), measured in the same run.
+workflow does (one ``oysterflow plots --figure NAME`` process, with the rule's
+``OMP_NUM_THREADS=1``). Prints each job's wall and CPU time, and the CPU of a
+figure job's start-up alone (the interpreter and the command's imports),
+measured in the same run. ``--copies 1`` on the whole reef's kept run
+(``--run-dir /tmp/oysterflow-reef-scale/run-1-1``) times its own shells.
 
 Run: ``.venv/bin/python benchmarks/figure_cost.py [--run-dir DIR] [--copies 4]``
 """
@@ -33,10 +35,14 @@ def children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+# as the plots rule runs them (workflow/rules/reef.smk)
+ENV = dict(os.environ, MPLBACKEND="Agg", OMP_NUM_THREADS="1")
+
+
 def timed(cmd) -> tuple[float, float]:
-    """Wall and CPU time of a command (it must succeed)."""
+    """Wall and CPU time of a command (it must succeed), in the rule's environment."""
     t0, c0 = time.perf_counter(), children_cpu()
-    subprocess.run(cmd, check=True, capture_output=True)
+    subprocess.run(cmd, check=True, capture_output=True, env=ENV)
     return time.perf_counter() - t0, children_cpu() - c0
 
 
@@ -97,14 +103,17 @@ def main():
                         default=Path("/tmp/oysterflow-reef-scale/run-1-4"))
     parser.add_argument("--copies", type=int, default=4)
     args = parser.parse_args()
+    import oysterflow
     from oysterflow.cli.plots import FIGURES
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         n = replicate(args.run_dir, args.copies, out)
+        print(f"code of {Path(oysterflow.__file__).parent}")
+        # what every figure job imports (the map and the gallery also pyogrio)
         startup = [timed([str(PYTHON), "-c", "import oysterflow.cli; "
                           "oysterflow.cli.hide_unused_imports(); "
-                          "import oysterflow.cli.plots, oysterflow.plots, pyogrio"])[1]
+                          "import oysterflow.cli.plots, oysterflow.plots"])[1]
                    for _ in range(3)]
         print(f"{n} shells ({args.copies} copies of {args.run_dir}); load average "
               f"{os.getloadavg()[0]:.1f}")
