@@ -9,14 +9,16 @@ appends 10 outlines to the copy's outline file as ``reef_scale.py`` does, and
 runs ``snakemake --cores 2`` with that tree's Snakefile and its ``src`` first
 on ``PYTHONPATH``. Prints each rebuild's wall and CPU time (the children's,
 ``getrusage``), the CPU of each ``oysterflow`` command (sampled with psutil),
-Snakemake's own share (the rest), and the load average; then whether the
-trees' ``shells.parquet``, ``reef_summary.csv`` and ``carbonate.csv`` are
-equal, column by column.
+Snakemake's own share (the rest), the load average, and when each command's
+jobs ran (first seen to last seen, from the start of ``snakemake``); then
+whether the trees' ``shells.parquet``, ``reef_summary.csv`` and
+``carbonate.csv`` are equal, column by column.
 
 The kept run folder is only read. The copies go to ``--work-dir``.
 
-Run: ``.venv/bin/python benchmarks/rebuild_cost.py --trees . /tmp/main-export
-[--run-dir DIR] [--repeat 3]``
+Run: ``.venv/bin/python benchmarks/rebuild_cost.py --trees /tmp/main-export .
+[--run-dir DIR] [--repeat 3]`` (``git archive main | tar -x -C /tmp/main-export``
+makes the export).
 """
 
 from __future__ import annotations
@@ -66,8 +68,11 @@ def rebuild(tree: Path, run: Path) -> dict:
         raise SystemExit(f"rebuild failed in {run}:\n{proc.stderr[-4000:]}")
     commands = {c: sampler.command_cpu(c) for c in sorted(sampler.seen)}
     jobs = {c: len(sampler.seen[c][3]) for c in commands}
+    # each command's first and last time seen, s from the start of snakemake
+    phases = {c: (first - t0, last - t0) for c, (first, last, _, _)
+              in sorted(sampler.seen.items(), key=lambda kv: kv[1][0])}
     return {"wall": wall, "cpu": cpu, "commands": commands, "jobs": jobs, "load": load,
-            "snakemake": cpu - sum(commands.values())}
+            "snakemake": cpu - sum(commands.values()), "phases": phases}
 
 
 def equal_tables(a: Path, b: Path) -> str:
@@ -122,6 +127,8 @@ def main():
                 print(f"  {tree}: {r['wall']:.1f} s, {r['cpu']:.1f} CPU-s (load "
                       f"{r['load']:.1f}): {shown}, snakemake {r['snakemake']:.2f} CPU-s",
                       flush=True)
+                print("    phases (s from the start): " + ", ".join(
+                    f"{c} {a:.1f}-{b:.1f}" for c, (a, b) in r["phases"].items()))
             for i, tree in enumerate(trees[1:], 1):
                 print(f"  tables of {tree} against {trees[0]}: "
                       f"{equal_tables(Path(tmp) / f'run-{k}-0', Path(tmp) / f'run-{k}-{i}')}")

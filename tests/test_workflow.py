@@ -273,7 +273,8 @@ def test_the_redrawing_settings_rerun_every_tile_and_the_merge_redraws_nothing(c
         flag = f"--{key.replace('_', '-')} {value}"
         tile_cmds = re.findall(r"^Shell command: OMP_NUM_THREADS=\S+ oysterflow tile .*$", dry,
                                re.M)
-        merge_cmd = re.search(r"^Shell command: oysterflow merge .*$", dry, re.M)[0]
+        merge_cmd = re.search(r"^Shell command: OMP_NUM_THREADS=\S+ oysterflow merge .*$", dry,
+                              re.M)[0]
         assert len(tile_cmds) == n_tiles and all(flag in c for c in tile_cmds)
         assert "--uncertainty-draws" not in merge_cmd and "--digitising-error" not in merge_cmd
     # a merge setting runs the merge and what follows, no tile
