@@ -195,3 +195,59 @@ def test_the_threshold_line_and_legends_follow_the_settings():
     labels = plots.residual_vs_area(shells, threshold=0.15).axes[0].get_legend_handles_labels()[1]
     assert any(label.startswith("rel. residual > 15%") for label in labels)
     assert not any("20%" in label for label in labels)
+
+
+def _shells_and_outlines(tmp_path, n=40):
+    shells, reef = shells_table(n)
+    columns = {k: v for k, v in shells.items() if k != "geometry"}
+    geoparquet.write(tmp_path / "shells.parquet", columns, shells["geometry"], "EPSG:25833")
+    import pyogrio.raw
+
+    pyogrio.raw.write(tmp_path / "outlines.gpkg", shapely.to_wkb(reef["outline"]),
+                      [reef["shell_id"]], ["shell_id"], geometry_type="Polygon",
+                      crs="EPSG:25833")
+    return shells, reef
+
+
+def test_the_gallery_job_reads_its_shells_outlines_and_draws_what_the_whole_read_does(
+        tmp_path):
+    from PIL import Image
+
+    from oysterflow.cli.plots import read_shells
+    from oysterflow.outlines import read_outlines
+
+    _shells_and_outlines(tmp_path)
+    out = tmp_path / "plots"
+    assert main(["plots", str(tmp_path / "shells.parquet"), "--out-dir", str(out),
+                 "--outlines", str(tmp_path / "outlines.gpkg"), "--figure", "qa_gallery"]) == 0
+    # the same gallery drawn with every outline read
+    shells = read_shells(tmp_path / "shells.parquet")
+    every = read_outlines(tmp_path / "outlines.gpkg")
+    assert every.ids.tolist() == shells["shell_id"].tolist()
+    plots.save(plots.qa_gallery(shells, every.polygons), tmp_path / "whole.png")
+    job, whole = (np.asarray(Image.open(p)) for p in (out / "qa_gallery.png",
+                                                       tmp_path / "whole.png"))
+    np.testing.assert_array_equal(job, whole)
+    # and not a picture without the outlines
+    plots.save(plots.qa_gallery(shells, None), tmp_path / "bare.png")
+    assert not np.array_equal(np.asarray(Image.open(tmp_path / "bare.png")), whole)
+
+
+def test_a_figure_job_reads_neither_outlines_nor_crs(tmp_path):
+    _shells_and_outlines(tmp_path, 20)
+    argv = ["oysterflow", "plots", str(tmp_path / "shells.parquet"), "--out-dir",
+            str(tmp_path / "p"), "--outlines", str(tmp_path / "outlines.gpkg"),
+            "--figure", "size_frequency"]
+    script = ("import sys\n"
+              "from oysterflow.cli import entry_point, plots\n"
+              "plots.QUICK_EXIT = False  # return, to print what was imported\n"
+              f"sys.argv = {argv!r}\n"
+              "code = entry_point()\n"
+              "print(code, sorted({m.split('.')[0] for m in sys.modules} & "
+              "{'pyproj', 'pyogrio', 'pandas'}))\n")
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert proc.stdout.split("\n")[-2] == "0 []", proc.stdout + proc.stderr
+    assert (tmp_path / "p" / "size_frequency.png").read_bytes().startswith(PNG)
