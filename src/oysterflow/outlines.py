@@ -265,8 +265,8 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
         path, layer, what, bbox, geometry=geometry and ids is None)
     fields = list(meta["fields"])
     values = dict(zip(fields, field_data, strict=True))
-    all_ids, id_name = _ids(values, fids, meta, id_field, path)
-    _check_unique(all_ids, id_name, path)
+    feature_ids, id_name = _ids(values, fids, meta, id_field, path)
+    _check_unique(feature_ids, id_name, path)
     if isinstance(keep_fields, str) and keep_fields == "all":
         keep_fields = [f for f in fields if f != id_name]
     missing = [f for f in keep_fields if f not in values]
@@ -275,14 +275,14 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
     if ids is not None:
         from oysterflow.evaluate import match
 
-        rows = np.flatnonzero(match(all_ids, np.asarray(ids)) >= 0)
-        all_ids, values = all_ids[rows], {f: np.asarray(v)[rows] for f, v in values.items()}
+        rows = np.flatnonzero(match(feature_ids, np.asarray(ids)) >= 0)
+        feature_ids, values = feature_ids[rows], {f: np.asarray(v)[rows] for f, v in values.items()}
         if geometry:
             shapes, wkb = _read_rows(path, layer, what, bbox, fids, rows)
     if wkb and parse:
         shapes, wkb = from_wkb(shapes), False
     return {
-        "ids": all_ids,
+        "ids": feature_ids,
         "id_field": id_name,
         "geometry": shapes,
         "wkb": wkb,
