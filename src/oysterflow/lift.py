@@ -27,7 +27,6 @@ from typing import ClassVar
 
 import numpy as np
 import shapely
-from scipy.ndimage import median_filter
 from scipy.spatial import cKDTree
 
 from oysterflow.clean import (
@@ -112,7 +111,24 @@ def height_jumps(z: np.ndarray, jump: float = 0.01, window: int = 5) -> np.ndarr
     """
     if len(z) < 3:
         return np.zeros(len(z), dtype=bool)
-    return np.abs(z - median_filter(z, size=min(window, len(z)), mode="nearest")) > jump
+    return np.abs(z - running_median(z, min(window, len(z)))) > jump
+
+
+def running_median(z: np.ndarray, size: int) -> np.ndarray:
+    """Median of each value's ``size`` neighbours, the ends repeated beyond the line.
+
+    That of ``scipy.ndimage.median_filter(z, size, mode="nearest")`` (for an even
+    ``size``, the upper of the two middle values), without importing
+    ``scipy.ndimage``, which costs a tile job more than all its medians.
+
+    Examples
+    --------
+    >>> running_median(np.array([0.0, 1.0, 9.0, 3.0, 4.0]), 3).tolist()
+    [0.0, 1.0, 3.0, 4.0, 4.0]
+    """
+    half = size // 2
+    padded = np.pad(z, (half, size - 1 - half), mode="edge")
+    return np.sort(np.lib.stride_tricks.sliding_window_view(padded, size), axis=1)[:, half]
 
 
 def lift_line(line, xyz: np.ndarray, lifting: Lifting = Lifting(), outliers=None,

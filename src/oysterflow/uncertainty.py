@@ -159,17 +159,36 @@ class _Outlines:
 def _draws(keys, n, spacing, digitising_error, seed):
     """Each outline's start vertex and its wobble (m, one value per vertex of the
     ring from that start), from a generator seeded by ``seed`` and the outline."""
-    from scipy.ndimage import gaussian_filter1d  # here: the figures import this module too
-
     start = np.empty(len(n), dtype=np.int64)
     noise = []
     for i, (key, size) in enumerate(zip(keys, n, strict=True)):
         rng = np.random.default_rng([*np.atleast_1d(seed), key])
         start[i] = rng.integers(size)
-        wobble = gaussian_filter1d(rng.normal(size=size),
-                                   sigma=max(WOBBLE / spacing[i], 0.5), mode="wrap")
+        wobble = wrapped_gaussian(rng.normal(size=size), max(WOBBLE / spacing[i], 0.5))
         noise.append(wobble * (digitising_error / max(wobble.std(), 1e-12)))
     return start, np.concatenate(noise)
+
+
+def wrapped_gaussian(values: np.ndarray, sigma: float, truncate: float = 4.0) -> np.ndarray:
+    """Gaussian smoothing of a closed ring of values (std ``sigma``, in vertices).
+
+    Bit for bit ``scipy.ndimage.gaussian_filter1d(values, sigma, mode="wrap")``
+    (the same weights, summed in the same order), without importing
+    ``scipy.ndimage``, which costs a tile job more than all its redraws.
+
+    Examples
+    --------
+    >>> wrapped_gaussian(np.array([0.0, 0.0, 3.0, 0.0]), 0.5).round(3).tolist()
+    [0.002, 0.319, 2.36, 0.319]
+    """
+    radius = int(truncate * float(sigma) + 0.5)
+    weights = np.exp(-0.5 / (sigma * sigma) * np.arange(-radius, radius + 1) ** 2)
+    weights /= weights.sum()
+    at = np.arange(len(values))
+    out = values * weights[radius]
+    for j in range(radius, 0, -1):  # scipy's order: the farthest pair first
+        out += (values[(at - j) % len(values)] + values[(at + j) % len(values)]) * weights[radius - j]
+    return out
 
 
 def length_spread(polygons, params=None, draws: int = DRAWS,
