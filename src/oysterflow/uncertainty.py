@@ -184,10 +184,10 @@ def wrapped_gaussian(values: np.ndarray, sigma: float, truncate: float = 4.0) ->
     radius = int(truncate * float(sigma) + 0.5)
     weights = np.exp(-0.5 / (sigma * sigma) * np.arange(-radius, radius + 1) ** 2)
     weights /= weights.sum()
-    at = np.arange(len(values))
+    at, n = np.arange(len(values)), len(values)
     out = values * weights[radius]
     for j in range(radius, 0, -1):  # scipy's order: the farthest pair first
-        out += (values[(at - j) % len(values)] + values[(at + j) % len(values)]) * weights[radius - j]
+        out += (values[(at - j) % n] + values[(at + j) % n]) * weights[radius - j]
     return out
 
 

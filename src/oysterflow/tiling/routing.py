@@ -116,22 +116,45 @@ class TileRouter:
         # a cell held by any halo is held in the first layer
         return np.flatnonzero(self.layers[0][self._cells(x, y, scales, offsets)] >= 0)
 
+    def kept_offsets(self, columns, bases, tops, scales, offsets) -> np.ndarray | None:
+        """:meth:`kept` of the points ``column + base`` of a point-store cell, or None
+        when it keeps them all.
+
+        ``columns`` are the x and y offsets (unsigned integers up to ``tops``)
+        from ``bases``. Each distinct offset is routed once, into a table the
+        points then look up: the same cells as :meth:`kept` computes point by
+        point, at a fraction of the cost (a 0.5 m cell at 0.1 mm steps has
+        5,000 distinct offsets a side for hundreds of thousands of points).
+        """
+        if not self.layers:
+            return np.empty(0, dtype=np.int64)
+        axes = [self._axis_cells(np.arange(top + 1.0) + base, scale, offset, axis)
+                for axis, (base, top, scale, offset)
+                in enumerate(zip(bases, tops, scales, offsets, strict=True))]
+        (x0, x1), (y0, y1) = [(int(q.min()), int(q.max()) + 1) for q in axes]
+        held = self.layers[0].reshape(self.nx, self.ny)[x0:x1, y0:y1] >= 0
+        if held.all():
+            return None
+        if not held.any():
+            return np.empty(0, dtype=np.int64)
+        key = np.take((axes[0] - x0) * (y1 - y0), columns[0])
+        key += np.take(axes[1] - y0, columns[1])
+        return np.flatnonzero(np.take(held.ravel(), key))
+
     def _cells(self, x, y, scales, offsets) -> np.ndarray:
         """Routing cell of each point; cells beyond every halo map to the empty ring."""
-        cell = None
-        axes = ((x, scales[0], offsets[0], self.ox, self.qx0, self.nx),
-                (y, scales[1], offsets[1], self.oy, self.qy0, self.ny))
-        for raw, scale, offset, o, q0, n in axes:
-            q = np.multiply(raw, scale / self.cell)
-            q += (offset - o) / self.cell - q0
-            np.clip(q, 0, n - 1, out=q)  # clamped to the empty ring, then truncation is floor
-            q = q.astype(np.int32)  # nx * ny <= MAX_ROUTING_CELLS < 2**31
-            if cell is None:
-                cell = q
-                cell *= self.ny
-            else:
-                cell += q
+        cell = self._axis_cells(x, scales[0], offsets[0], 0)
+        cell *= self.ny  # nx * ny <= MAX_ROUTING_CELLS < 2**31
+        cell += self._axis_cells(y, scales[1], offsets[1], 1)
         return cell
+
+    def _axis_cells(self, raw, scale, offset, axis) -> np.ndarray:
+        """Routing column (``axis`` 0) or row (1) of points at ``raw * scale + offset``."""
+        o, q0, n = (self.ox, self.qx0, self.nx) if axis == 0 else (self.oy, self.qy0, self.ny)
+        q = np.multiply(raw, scale / self.cell)
+        q += (offset - o) / self.cell - q0
+        np.clip(q, 0, n - 1, out=q)  # clamped to the empty ring, then truncation is floor
+        return q.astype(np.int32)
 
     def _route_cells(self, cell: np.ndarray):
         if not self.layers:

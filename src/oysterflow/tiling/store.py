@@ -11,17 +11,20 @@ is lidR's LAScatalog (chunk plus buffer read from the neighbours).
 
 Part file layout (``.cells``)::
 
-    magic "OYSTCEL1" | uint64 n | JSON header (n bytes) | cell table | cell blocks
+    magic "OYSTCEL2" | uint64 n | JSON header (n bytes) | cell table | cell blocks
 
 The header holds the source file and point range, the LAS scales and offsets,
 the cell size and the cloud's CRS (WKT); the cell table has one row per
 non-empty cell (:data:`CELL_TABLE`). A block holds a cell's raw LAS integers
-minus the cell's minimum, each column as uint16 where its range allows (else
-uint32), byte-shuffled and compressed with zstd. On the synthetic Stetten-like
-clouds this takes slightly less disk than the input LAZ, and decodes many times
-faster than it. Coordinates come back bit-identical to the decoded LAS ones
-(``X * scale + offset``). Parts are written under a temporary name and renamed
-into place, so a killed job leaves none half-written.
+minus the cell's minimum, uncompressed: the x, then the y, then the z column,
+each little-endian uint16 where its range allows (a 0.5 m cell at 0.1 mm steps
+does; else uint32), with a CRC-32 in the table. Six bytes a point take about
+1.2x the disk of the input LAZ; a reader uses them in place, with no decoding,
+and routes the points by tables of the cell's few distinct values
+(:meth:`~oysterflow.tiling.TileRouter.kept_offsets`). Coordinates come back
+bit-identical to the decoded LAS ones (``X * scale + offset``). Parts are
+written under a temporary name and renamed into place, so a killed job leaves
+none half-written.
 
 Examples
 --------
@@ -40,6 +43,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -47,13 +51,13 @@ import numpy as np
 from oysterflow.atomic import atomic_path
 from oysterflow.errors import OysterflowError
 
-MAGIC = b"OYSTCEL1"
+MAGIC = b"OYSTCEL2"  # the format's version: 1 held zstd-compressed, byte-shuffled blocks
 DEFAULT_CELL_SIZE = 0.5  # m; a 3 m tile's halo reads about 1.3x its own points
 DEFAULT_PART_POINTS = 20_000_000  # points per partition job: about 1 GB of peak memory
 CELL_TABLE = np.dtype([("cx", "<i8"), ("cy", "<i8"), ("count", "<i8"), ("offset", "<i8"),
-                       ("nbytes", "<i8"), ("base", "<i4", 3), ("width", "u1", 3),
-                       ("pad", "u1", 5)])
-CODEC = "zstd"
+                       ("nbytes", "<i8"), ("base", "<i4", 3), ("top", "<u4", 3),
+                       ("width", "u1", 3), ("pad", "u1", 1), ("crc", "<u4")])
+KEY_BLOCK = 1 << 18  # points whose cells are computed at a time (buffers that stay in the cache)
 EPSILON = 1e-6  # m; a tile reads the cells within it of its bounds
 
 
@@ -140,16 +144,14 @@ def partition(path, out, part: int = 0, n_parts: int = 1,
     raw = np.empty((3, stop - start), dtype=np.int32)
     cells = np.empty((2, stop - start), dtype=np.int32)
     chunk_size = chunk_size or pointcloud.DEFAULT_CHUNK
-    buffer = np.empty(chunk_size)
+    buffer = np.empty(KEY_BLOCK)
     done, scales, offsets = 0, (1.0,) * 3, (0.0,) * 3
     for records, scales, offsets in pointcloud.iter_records(f.path, chunk_size, start, stop):
         m = len(records)
-        if m > len(buffer):  # a run of whole LAZ chunks may pass chunk_size
-            buffer = np.empty(m)
         for k, name in enumerate("XYZ"):
             raw[k, done:done + m] = records[name]
         _cells_of(raw[:, done:done + m], scales, offsets, cell_size, cells[:, done:done + m],
-                  buffer[:m])
+                  buffer)
         done += m
         if report is not None:
             report(f"partition {Path(path).name} {part + 1}/{n_parts}: {done:,} / "
@@ -164,14 +166,19 @@ def partition(path, out, part: int = 0, n_parts: int = 1,
 def _cells_of(raw, scales, offsets, cell_size, out=None, buffer=None):
     """Cell column and row ``(2, n)`` (int32) of raw LAS points: ``floor(coordinate /
     cell_size)`` of laspy's coordinates ``X * scale + offset``, up to rounding (a point
-    within :data:`EPSILON` of a cell edge may go to either cell)."""
-    out = np.empty((2, raw.shape[1]), dtype=np.int32) if out is None else out
-    buffer = np.empty(raw.shape[1]) if buffer is None else buffer
-    for k in range(2):
-        np.multiply(raw[k], scales[k] / cell_size, out=buffer)
-        buffer += offsets[k] / cell_size
-        np.floor(buffer, out=buffer)
-        out[k] = buffer
+    within :data:`EPSILON` of a cell edge may go to either cell). Computed
+    block by block in a buffer that stays in the cache."""
+    n = raw.shape[1]
+    out = np.empty((2, n), dtype=np.int32) if out is None else out
+    buffer = np.empty(min(n, KEY_BLOCK)) if buffer is None else buffer
+    for lo in range(0, n, KEY_BLOCK):
+        hi = min(lo + KEY_BLOCK, n)
+        q = buffer[:hi - lo]
+        for k in range(2):
+            np.multiply(raw[k, lo:hi], scales[k] / cell_size, out=q)
+            q += offsets[k] / cell_size
+            np.floor(q, out=q)
+            out[k, lo:hi] = q
     return out
 
 
@@ -226,10 +233,11 @@ def write_part(path, raw: np.ndarray, scales, offsets, cell_size: float = DEFAUL
         table_at = out.tell()
         out.write(table.tobytes())
         offset = out.tell()
-        with ThreadPoolExecutor(min(4, os.cpu_count() or 1)) as pool:  # zstd frees the GIL
-            for c, (base, widths, data) in enumerate(pool.map(encode, range(len(table)))):
-                table["base"][c], table["width"][c] = base, widths
+        with ThreadPoolExecutor(min(4, os.cpu_count() or 1)) as pool:  # numpy frees the GIL
+            for c, (base, top, widths, data) in enumerate(pool.map(encode, range(len(table)))):
+                table["base"][c], table["top"][c], table["width"][c] = base, top, widths
                 table["offset"][c], table["nbytes"][c] = offset, len(data)
+                table["crc"][c] = zlib.crc32(data)
                 out.write(data)
                 offset += len(data)
         out.seek(table_at)
@@ -238,24 +246,21 @@ def write_part(path, raw: np.ndarray, scales, offsets, cell_size: float = DEFAUL
 
 
 def _encode(raw, index):
-    """The block of points ``index`` of ``raw`` (3, n): each column's minimum, its
-    width (2 or 4 bytes) and the byte-shuffled offsets from it in one zstd frame
-    (byte 0 of every offset, then byte 1, ...: the high bytes of small offsets
-    compress)."""
-    import pyarrow as pa
-
-    columns = [np.take(raw[k], index) for k in range(3)]  # a cell holds a point or more
-    base = [int(col.min()) for col in columns]
-    widths = [2 if int(col.max()) - b < 65536 else 4 for col, b in zip(columns, base, strict=True)]
-    shuffled = np.empty(len(index) * sum(widths), dtype=np.uint8)
-    planes = iter(shuffled.reshape(-1, len(index)))
-    for col, b, width in zip(columns, base, widths, strict=True):
-        offset = col.view(np.uint32)  # the offsets from the minimum fit in 32 bits
-        offset -= np.uint32(b % 2**32)
-        for _ in range(width):
-            np.copyto(next(planes), offset, casting="unsafe")  # the lowest byte
-            offset >>= 8
-    return base, widths, pa.compress(shuffled, codec=CODEC, asbytes=True)
+    """The block of points ``index`` of ``raw`` (3, n): each column's minimum
+    (``base``), largest offset from it (``top``) and width (2 or 4 bytes), and the
+    offsets, column after column, little-endian."""
+    columns = [np.take(raw[k], index).view(np.uint32) for k in range(3)]
+    base = [int(col.view(np.int32).min()) for col in columns]
+    for col, b in zip(columns, base, strict=True):
+        col -= np.uint32(b % 2**32)  # the offsets from the minimum fit in 32 bits
+    top = [int(col.max()) for col in columns]
+    widths = [2 if t < 65536 else 4 for t in top]
+    data = np.empty(len(index) * sum(widths), dtype=np.uint8)
+    at = 0
+    for col, width in zip(columns, widths, strict=True):
+        np.copyto(data[at:at + width * len(index)].view(f"<u{width}"), col, casting="unsafe")
+        at += width * len(index)
+    return base, top, widths, data
 
 
 def read_part_table(path):
@@ -264,6 +269,11 @@ def read_part_table(path):
     try:
         with open(path, "rb") as f:
             head = f.read(16)
+            if len(head) >= 16 and head[:7] == MAGIC[:7] and head[:8] != MAGIC:
+                raise OysterflowError(f"{path} is a point-store part of another format "
+                                      f"({head[7:8].decode(errors='replace')}, this oysterflow "
+                                      f"reads {MAGIC[7:].decode()}): delete the store and run "
+                                      "its partition again")
             if len(head) < 16 or head[:8] != MAGIC:
                 raise OysterflowError(f"{path} is not an oysterflow point-store part")
             (size,) = struct.unpack("<Q", head[8:])
@@ -343,17 +353,20 @@ def read_bounds(parts, bounds, outlines_crs=None, points_crs: str = "check",
         try:
             for cell in table:
                 columns = _decode(fd, path, cell)
-                # the raw integers as floats (exact): laspy's X * scale + offset below
-                x, y = (np.add(columns[k], float(cell["base"][k])) for k in range(2))
+                base = [float(b) for b in cell["base"]]
                 if transform is None and router is not None:
-                    keep = router.kept(x, y, scales[:2], offsets[:2])
-                    kept = out[:, done:done + len(keep)]
-                    np.take(x, keep, out=kept[0])
-                    np.take(y, keep, out=kept[1])
-                    np.add(np.take(columns[2], keep), float(cell["base"][2]), out=kept[2])
+                    # routed on the stored offsets, then only the kept ones made coordinates
+                    keep = router.kept_offsets(columns[:2], base[:2], cell["top"][:2].tolist(),
+                                               scales[:2], offsets[:2])
+                    m = len(columns[0]) if keep is None else len(keep)
+                    kept = out[:, done:done + m]
+                    for k in range(3):
+                        np.add(columns[k] if keep is None else np.take(columns[k], keep),
+                               base[k], out=kept[k])
                     done += _coordinates(kept, scales, offsets)
                     continue
-                xyz = np.stack([x, y, np.add(columns[2], float(cell["base"][2]))])
+                # the raw integers as floats (exact): laspy's X * scale + offset below
+                xyz = np.stack([np.add(columns[k], base[k]) for k in range(3)])
                 _coordinates(xyz, scales, offsets)
                 if transform is not None:
                     xyz = np.ascontiguousarray(transform(xyz.T).T)
@@ -370,25 +383,17 @@ def read_bounds(parts, bounds, outlines_crs=None, points_crs: str = "check",
 
 def _decode(fd, path, cell) -> list:
     """The offsets of one cell block's raw LAS integers from the cell's minimum (its
-    ``base``): three unsigned integer columns."""
-    import pyarrow as pa
-
+    ``base``): three unsigned integer columns, views of the block as read."""
     count, widths = int(cell["count"]), cell["width"].tolist()
     data = os.pread(fd, int(cell["nbytes"]), int(cell["offset"]))
-    try:
-        raw = pa.decompress(data, decompressed_size=count * sum(widths), codec=CODEC,
-                            asbytes=True)
-    except (OSError, ValueError, pa.ArrowException):
-        raise OysterflowError(f"{path}: damaged point-store block") from None
-    planes = np.frombuffer(raw, dtype=np.uint8).reshape(-1, count)
+    if (len(data) != count * sum(widths) or not set(widths) <= {2, 4}
+            or zlib.crc32(data) != int(cell["crc"])):
+        raise OysterflowError(f"{path}: damaged point-store block (cell {int(cell['cx'])}, "
+                              f"{int(cell['cy'])}); delete the part and run its partition again")
     columns, at = [], 0
-    for width in widths:  # byte b of each offset is plane b: put them back together
-        column = planes[at + width - 1].astype(f"<u{width}")
-        for plane in planes[at:at + width - 1][::-1]:
-            column <<= 8
-            column |= plane
-        columns.append(column)
-        at += width
+    for width in widths:
+        columns.append(np.frombuffer(data, dtype=f"<u{width}", count=count, offset=at))
+        at += width * count
     return columns
 
 
