@@ -10,16 +10,25 @@ On a reef that ``benchmarks/reef_scale.py`` generated (``outlines.gpkg`` and
   files are byte-identical;
 * ``oysterflow tile`` of the tile with the most outlines (``OMP_NUM_THREADS=1``,
   as the workflow's rule), with each source, alternately ``--runs`` times:
-  user and system CPU of each run, the medians and their ratio;
+  user and system CPU of each run, the medians and their ratio; each source
+  reads its own store (their formats may differ);
 * whether the two tile tables agree: ``status`` equal, and the largest
-  difference of ``length_3d`` and of every other numeric column.
+  difference of ``length_3d`` and of every other numeric column;
+* with ``--floor``, the floor of the store and of the tile phase, as ratios
+  to the decode: the partition's own decode alone (``iter_records``, one
+  process for all files), then the cheapest store write (that decode, cell
+  keys, one radix sort, the sorted raw int32 planes written: no per-cell
+  work at all) against this checkout's partition; and, over every tile of the reef, this checkout's
+  tile jobs against the part of them no per-shell code can avoid (a process
+  with the tile job's imports, its store read and one bucketing of its
+  points, as ``CellIndex`` does).
 
 CPU is ``getrusage`` of the children (user + system), so the ratios hold on a
 shared machine better than wall times. The baseline is another checkout's
 ``src`` (``--baseline /work/main/src``); this checkout's is used for the other.
 
 Run: ``.venv/bin/python benchmarks/tile_cpu.py --baseline /work/main/src
-[--reef /tmp/oysterflow-reef-scale/reef-1-16] [--runs 3]``
+[--reef /tmp/oysterflow-reef-scale/reef-1-16] [--runs 3] [--floor]``
 """
 
 from __future__ import annotations
@@ -63,6 +72,75 @@ def bare_decode(paths) -> float:
                    {"RAYON_NUM_THREADS": "1"}))
 
 
+CHEAPEST_STORE = """
+import sys, numpy as np
+from oysterflow import pointcloud
+from oysterflow.tiling.store import _cells_of
+for path, out in zip(sys.argv[2::2], sys.argv[3::2]):
+    n, done = pointcloud.check_file(path).point_count, 0
+    raw = np.empty((3, n), dtype=np.int32)
+    for chunk, scales, offsets in pointcloud.iter_records(path):  # the partition's decode
+        for k, name in enumerate("XYZ"):
+            raw[k, done:done + len(chunk)] = chunk[name]
+        done += len(chunk)
+    if sys.argv[1] == "decode":
+        continue
+    cx, cy = _cells_of(raw, scales, offsets, 0.5)
+    cx -= cx.min()
+    cy -= cy.min()
+    key = (cx * (cy.max() + 1) + cy).astype(np.uint16)  # a file's cells fit in 16 bits
+    order = np.argsort(key, kind="stable")
+    counts = np.bincount(key)
+    with open(out, "wb") as f:
+        f.write(counts.tobytes())
+        for k in range(3):
+            f.write(np.take(raw[k], order).tobytes())
+"""
+
+TILE_FLOOR = """
+import sys
+from oysterflow.cli import tile  # the tile job's imports
+from oysterflow import centerline, geoparquet, lift, orientation, tilejob, tiling, uncertainty
+from oysterflow.clip import CellIndex
+index, outlines, name, parts = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
+tiles, row, crs, shells, rows = tilejob.tile_outlines(index, outlines, name)
+xyz = tilejob.tile_points(parts, "check", name, tiles, row, crs, shells, 0.05)
+CellIndex(xyz)
+"""
+
+
+def floor(args, work, clouds, decode, index, outlines, tiles):
+    """The floor section (see the module docstring)."""
+    paths = [a for c in clouds for a in (str(c), str(work / f"{c.stem}.raw"))]
+    own, cheapest = (sum(run([sys.executable, "-c", CHEAPEST_STORE, what, *paths], HERE,
+                             {"RAYON_NUM_THREADS": "1"})) for what in ("decode", "store"))
+    for c in clouds:
+        (work / f"{c.stem}.raw").unlink()
+    partition = args.partition_cpu
+    print(f"  floor of the store: the partition's own decode (pointcloud.iter_records, one "
+          f"process) {own:.2f} CPU-s = {own / decode:.2f}x the bare decode; the cheapest "
+          f"write (that decode, cell keys, one radix sort, raw planes) {cheapest:.2f} CPU-s = "
+          f"{cheapest / decode:.2f}x; this partition {partition:.2f} CPU-s = "
+          f"{partition / decode:.2f}x")
+    parts = [str(p) for p in sorted((work / "this" / "store").glob("*.cells"))]
+    full = unavoidable = 0.0
+    for name in tiles["tile"]:
+        full += sum(run([*OYSTERFLOW, "tile", name, "--tiles", str(index), "--outlines",
+                         str(outlines), "--points", *parts, "-o", str(work / "floor.parquet")],
+                        HERE, {"OMP_NUM_THREADS": "1"}))
+        unavoidable += sum(run([sys.executable, "-c", TILE_FLOOR, str(index), str(outlines),
+                                name, *parts], HERE, {"OMP_NUM_THREADS": "1"}))
+    start = sum(run([sys.executable, "-c", "import sys"], HERE))
+    print(f"  floor of the tile phase, {len(tiles['tile'])} tiles: the jobs {full:.2f} CPU-s "
+          f"= {full / decode:.2f}x the decode; start-up, imports, store read and bucketing "
+          f"{unavoidable:.2f} CPU-s = {unavoidable / decode:.2f}x (of which a bare Python "
+          f"start {start * len(tiles['tile']):.2f} CPU-s); the per-shell work "
+          f"{full - unavoidable:.2f} CPU-s = {(full - unavoidable) / decode:.2f}x")
+    total = (cheapest + unavoidable) / decode
+    print(f"  floor of store + tile phase: {total:.2f}x the decode, against "
+          f"{(partition + full) / decode:.2f}x for this checkout")
+
+
 def compare_tables(a, b) -> str:
     import pyarrow.parquet as pq
 
@@ -92,6 +170,7 @@ def main():
     ap.add_argument("--reef", type=Path, default=Path("/tmp/oysterflow-reef-scale/reef-1-16"))
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--work-dir", type=Path, default=None)
+    ap.add_argument("--floor", action="store_true", help="also print the floor section")
     args = ap.parse_args()
     sys.path.insert(0, str(HERE))
     from oysterflow import pointcloud
@@ -120,12 +199,18 @@ def main():
                             str(work / name / "store" / f"{part}.cells"), "--part", str(k),
                             "--parts", str(n), "--threads", "1"], src))
         beyond[name] = (cpu - decode) / n_points * 1e6
+        args.partition_cpu = cpu
         print(f"  partition, {name}: {cpu:.2f} CPU-s, beyond the decode "
               f"{beyond[name]:.3f} CPU-s per million points")
     same = all(filecmp.cmp(work / "baseline" / "store" / f"{p}.cells",
                            work / "this" / "store" / f"{p}.cells", shallow=False) for p in parts)
+    size = {name: sum(p.stat().st_size for p in (work / name / "store").glob("*.cells"))
+            for name in sources}
+    laz = sum(c.stat().st_size for c in clouds)
     print(f"  partition beyond the decode, this / baseline: "
-          f"{beyond['this'] / beyond['baseline']:.2f}; part files byte-identical: {same}")
+          f"{beyond['this'] / beyond['baseline']:.2f}; part files byte-identical: {same}; "
+          f"store on disk / input LAZ: baseline {size['baseline'] / laz:.2f}, "
+          f"this {size['this'] / laz:.2f}")
     index = work / "tiles.parquet"
     run([*OYSTERFLOW, "tiles", str(outlines), "-o", str(index), "--tile-size", "auto",
          "--points", *map(str, clouds)], HERE)
@@ -139,7 +224,7 @@ def main():
         for name, src in sources.items():
             cpu[name].append(run([*OYSTERFLOW, "tile", tile, "--tiles", str(index),
                                   "--outlines", str(outlines), "--points",
-                                  *map(str, sorted((work / "this" / "store").glob("*.cells"))),
+                                  *map(str, sorted((work / name / "store").glob("*.cells"))),
                                   "-o", str(work / name / "tile.parquet")], src,
                                  {"OMP_NUM_THREADS": "1"}))
     median = {}
@@ -150,6 +235,8 @@ def main():
     print(f"  tile job, this / baseline: {median['this'] / median['baseline']:.2f}")
     print("  tile tables: " + compare_tables(work / "baseline" / "tile.parquet",
                                              work / "this" / "tile.parquet"))
+    if args.floor:
+        floor(args, work, clouds, decode, index, outlines, tiles)
     print(f"  load average now {os.getloadavg()[0]:.1f}; work dir {work}")
 
 

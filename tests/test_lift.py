@@ -242,3 +242,16 @@ def test_the_surface_lift_tests_outliers_only_where_the_fit_leaves_a_node():
     assert np.isnan(fitted[(edge >= lifting.rim)]).any()
     assert got[1:] == want[1:] and got[0].equals_exact(want[0], 0)
     assert lifted[0] is not None
+
+
+def test_the_running_median_is_scipys_median_filter():
+    from scipy.ndimage import median_filter
+
+    from oysterflow.lift import running_median
+
+    rng = np.random.default_rng(5)
+    for n in range(1, 30):
+        z = rng.normal(size=n) if n % 2 else rng.integers(0, 3, n).astype(float)
+        for size in range(1, min(n, 8) + 1):  # odd and even windows, ties
+            assert np.array_equal(running_median(z, size),
+                                  median_filter(z, size=size, mode="nearest"))

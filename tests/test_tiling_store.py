@@ -217,3 +217,46 @@ def test_the_cloud_density_is_the_same_from_the_store_and_from_the_cloud(cloud, 
     assert tiling.cloud_density([str(p) for p in parts[2:]], "EPSG:25833") == pytest.approx(
         60_000 / 4.0, rel=1e-3)  # the parts of b name only b
     assert tiling.cloud_density([str(files[0])], "EPSG:4326", "transform") is None
+
+
+@settings(max_examples=40, deadline=None)
+@given(base_x=st.integers(-3_000_000, 3_000_000), base_y=st.integers(-3_000_000, 3_000_000),
+       span=st.integers(1, 20_000), seed=st.integers(0, 2**16))
+def test_routing_a_cell_by_its_offsets_equals_routing_every_point(base_x, base_y, span, seed):
+    import shapely
+    from test_tiling import outlines_of
+
+    rng = np.random.default_rng(seed)
+    scales, offsets = (1e-4, 1e-4), (500000.0, 5300000.0)
+    columns = [rng.integers(0, span + 1, 5000).astype(np.uint16 if span < 65536 else np.uint32)
+               for _ in range(2)]
+    x = columns[0] + float(base_x)
+    y = columns[1] + float(base_y)
+    cx, cy = 500000.0 + base_x * 1e-4, 5300000.0 + base_y * 1e-4
+    outlines = outlines_of([shapely.Point(cx + 0.3, cy + 0.2).buffer(0.25),
+                            shapely.Point(cx + 1.5, cy + 1.1).buffer(0.4)])
+    router = tiling.router_of(tiling.tile_index(outlines, tile_size=1.0), 0, outlines)
+    want = router.kept(x, y, scales, offsets)
+    got = router.kept_offsets(columns, (float(base_x), float(base_y)),
+                              [int(c.max()) for c in columns], scales, offsets)
+    assert np.array_equal(np.arange(len(x)) if got is None else got, want)
+
+
+def test_a_part_of_the_old_format_asks_for_a_new_partition(cloud, tmp_path):
+    _, parts = cloud
+    old = tmp_path / "old.cells"
+    old.write_bytes(b"OYSTCEL1" + parts[0].read_bytes()[8:])
+    with pytest.raises(OysterflowError, match="another format.*partition again"):
+        store.read_bounds([old], (-1e9, -1e9, 1e9, 1e9), "EPSG:25833")
+
+
+def test_a_changed_byte_inside_a_block_is_found(cloud, tmp_path):
+    _, parts = cloud
+    _, table = store.read_part_table(parts[0])
+    data = bytearray(parts[0].read_bytes())
+    at = int(table["offset"][len(table) // 2]) + 3
+    data[at] ^= 0x10  # one coordinate off by a few steps: only the checksum tells
+    changed = tmp_path / "changed.cells"
+    changed.write_bytes(bytes(data))
+    with pytest.raises(OysterflowError, match="damaged point-store block"):
+        store.read_bounds([changed], (-1e9, -1e9, 1e9, 1e9), "EPSG:25833")

@@ -96,3 +96,13 @@ def test_a_redrawing_across_a_narrow_neck_keeps_the_outline():
     assert moved.is_valid
     assert {tuple(c) for c in moved.exterior.coords} == {tuple(c) for c in
                                                          outline.exterior.coords}
+
+
+def test_the_wrapped_gaussian_is_scipys_bit_for_bit():
+    from scipy.ndimage import gaussian_filter1d
+
+    rng = np.random.default_rng(8)
+    for n, sigma in [(3, 0.5), (40, 2.7), (600, 11.3), (25, 30.0)]:  # sigma past the ring too
+        values = rng.normal(size=n)
+        assert np.array_equal(uncertainty.wrapped_gaussian(values, sigma),
+                              gaussian_filter1d(values, sigma=sigma, mode="wrap"))

@@ -184,11 +184,16 @@ def wrapped_gaussian(values: np.ndarray, sigma: float, truncate: float = 4.0) ->
     radius = int(truncate * float(sigma) + 0.5)
     weights = np.exp(-0.5 / (sigma * sigma) * np.arange(-radius, radius + 1) ** 2)
     weights /= weights.sum()
-    at, n = np.arange(len(values)), len(values)
-    out = values * weights[radius]
-    for j in range(radius, 0, -1):  # scipy's order: the farthest pair first
-        out += (values[(at - j) % n] + values[(at + j) % n]) * weights[radius - j]
-    return out
+    n = len(values)
+    windows = np.lib.stride_tricks.sliding_window_view(
+        values[np.arange(-radius, n + radius) % n], n)
+    # row 0 the centre, then the pairs j = radius .. 1 apart: scipy's order, the farthest
+    # first, kept by a reduction over rows (summed one row after the other)
+    terms = np.empty((radius + 1, n))
+    terms[0] = values * weights[radius]
+    np.add(windows[:radius], windows[2 * radius:radius:-1], out=terms[1:])
+    terms[1:] *= weights[:radius, None]
+    return np.add.reduce(terms, axis=0)
 
 
 def length_spread(polygons, params=None, draws: int = DRAWS,
