@@ -1,14 +1,15 @@
 """Clipping a tile's points to each shell outline (paper, step 6).
 
 The points are bucketed once into square cells (a radix sort on 16-bit cell
-keys), each cell split into 4 x 4 sub-cells. A shell then looks only at the
+keys), each cell split into 8 x 8 sub-cells. A shell then looks only at the
 cells under its bounding box: its boundary is traced through their
 sub-cells, a cell it does not meet gives all its points or none (its centre
 tells), and so does a sub-cell it does not meet; only the points of the
-sub-cells it meets are tested, with :func:`shapely.contains_xy` in one call
-(with the centres, a third of the tests of testing every point of the cells
-it meets, for the benchmark's 1.2 cm cells and 600-vertex outlines). No
-shapely object is ever made per point.
+sub-cells it meets are tested, with :func:`shapely.contains_xy` in one call.
+Finer sub-cells leave fewer points to test and more centres; 8 x 8 costs
+the least of 4, 8 and 16 at 150 points/cm² (docs/benchmarks.md). The
+answer is the same whatever the subdivision. No shapely object is ever made
+per point.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import shapely
 
 MAX_CELLS = 65535  # keys must fit in uint16 for numpy's radix sort
 SLACK = 1e-6  # m; cell boxes are grown by this, beyond any rounding of the bucketing
-SUBDIVIDE = 4  # sub-cells per cell side, for the points near an outline's boundary
+SUBDIVIDE = 8  # sub-cells per cell side (at most 16: sub-cells are uint8)
 KEY_BLOCK = 1 << 18  # points whose cell keys are computed at a time (2 MB of floats)
 
 
