@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import filecmp
+import json
 import os
 import resource
 import subprocess
@@ -53,14 +54,22 @@ def children_cpu() -> tuple[float, float]:
     return r.ru_utime, r.ru_stime
 
 
-def run(cmd, src, env=None) -> tuple[float, float]:
-    """User and system CPU of one command run with ``src`` first on the path."""
+def run(cmd, src, env=None, stages=None) -> tuple[float, float]:
+    """User and system CPU of one command run with ``src`` first on the path; with
+    ``stages`` (a dict), adds to it the CPU of each stage the command prints."""
     env = dict(os.environ, PYTHONPATH=str(src), **(env or {}))
     u0, s0 = children_cpu()
-    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
+    done = subprocess.run(cmd, env=env, check=True, stderr=subprocess.DEVNULL,
+                          stdout=subprocess.DEVNULL if stages is None else subprocess.PIPE)
     u1, s1 = children_cpu()
+    if stages is not None:
+        for name, cpu in json.loads(done.stdout.splitlines()[-1]).items():
+            stages[name] = stages.get(name, 0.0) + cpu
     return u1 - u0, s1 - s0
+
+
+def breakdown(stages, decode) -> str:
+    return ", ".join(f"{name} {cpu:.2f} ({cpu / decode:.2f}x)" for name, cpu in stages.items())
 
 
 def bare_decode(paths) -> float:
@@ -72,10 +81,21 @@ def bare_decode(paths) -> float:
                    {"RAYON_NUM_THREADS": "1"}))
 
 
-CHEAPEST_STORE = """
+STAGES = """
+import json, resource, time
+stages = {}
+def stage(name, t0=[0.0]):
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    now = r.ru_utime + r.ru_stime
+    stages[name] = stages.get(name, 0.0) + now - t0[0]
+    t0[0] = now
+"""
+
+CHEAPEST_STORE = STAGES + """
 import sys, numpy as np
 from oysterflow import pointcloud
 from oysterflow.tiling.store import _cells_of
+stage("start-up and imports")
 for path, out in zip(sys.argv[2::2], sys.argv[3::2]):
     n, done = pointcloud.check_file(path).point_count, 0
     raw = np.empty((3, n), dtype=np.int32)
@@ -83,37 +103,51 @@ for path, out in zip(sys.argv[2::2], sys.argv[3::2]):
         for k, name in enumerate("XYZ"):
             raw[k, done:done + len(chunk)] = chunk[name]
         done += len(chunk)
+    stage("decode")
     if sys.argv[1] == "decode":
         continue
     cx, cy = _cells_of(raw, scales, offsets, 0.5)
     cx -= cx.min()
     cy -= cy.min()
     key = (cx * (cy.max() + 1) + cy).astype(np.uint16)  # a file's cells fit in 16 bits
+    stage("cell keys")
     order = np.argsort(key, kind="stable")
     counts = np.bincount(key)
+    stage("radix sort")
     with open(out, "wb") as f:
         f.write(counts.tobytes())
         for k in range(3):
             f.write(np.take(raw[k], order).tobytes())
+    stage("gather and write")
+print(json.dumps(stages))
 """
 
-TILE_FLOOR = """
+TILE_FLOOR = STAGES + """
 import sys
 from oysterflow.cli import tile  # the tile job's imports
 from oysterflow import centerline, geoparquet, lift, orientation, tilejob, tiling, uncertainty
 from oysterflow.clip import CellIndex
+stage("start-up and imports")
 index, outlines, name, parts = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
 tiles, row, crs, shells, rows = tilejob.tile_outlines(index, outlines, name)
-xyz = tilejob.tile_points(parts, "check", name, tiles, row, crs, shells, 0.05)
+router = tiling.router_of(tiles, row, shells, 0.05)
+stage("outlines and router")
+xyz = tiling.load_tile_points(parts, tiling.halo_bounds(tiles, row), crs, "check", router=router)
+stage("store read")
 CellIndex(xyz)
+stage("bucketing")
+print(json.dumps(stages))
 """
 
 
 def floor(args, work, clouds, decode, index, outlines, tiles):
     """The floor section (see the module docstring)."""
     paths = [a for c in clouds for a in (str(c), str(work / f"{c.stem}.raw"))]
-    own, cheapest = (sum(run([sys.executable, "-c", CHEAPEST_STORE, what, *paths], HERE,
-                             {"RAYON_NUM_THREADS": "1"})) for what in ("decode", "store"))
+    store_stages = {}
+    own = sum(run([sys.executable, "-c", CHEAPEST_STORE, "decode", *paths], HERE,
+                  {"RAYON_NUM_THREADS": "1"}, {}))
+    cheapest = sum(run([sys.executable, "-c", CHEAPEST_STORE, "store", *paths], HERE,
+                       {"RAYON_NUM_THREADS": "1"}, store_stages))
     for c in clouds:
         (work / f"{c.stem}.raw").unlink()
     partition = args.partition_cpu
@@ -122,20 +156,25 @@ def floor(args, work, clouds, decode, index, outlines, tiles):
           f"write (that decode, cell keys, one radix sort, raw planes) {cheapest:.2f} CPU-s = "
           f"{cheapest / decode:.2f}x; this partition {partition:.2f} CPU-s = "
           f"{partition / decode:.2f}x")
+    print(f"    the cheapest write by stage, CPU-s (x the decode): "
+          f"{breakdown(store_stages, decode)}")
     parts = [str(p) for p in sorted((work / "this" / "store").glob("*.cells"))]
     full = unavoidable = 0.0
+    tile_stages = {}
     for name in tiles["tile"]:
         full += sum(run([*OYSTERFLOW, "tile", name, "--tiles", str(index), "--outlines",
                          str(outlines), "--points", *parts, "-o", str(work / "floor.parquet")],
                         HERE, {"OMP_NUM_THREADS": "1"}))
         unavoidable += sum(run([sys.executable, "-c", TILE_FLOOR, str(index), str(outlines),
-                                name, *parts], HERE, {"OMP_NUM_THREADS": "1"}))
+                                name, *parts], HERE, {"OMP_NUM_THREADS": "1"}, tile_stages))
     start = sum(run([sys.executable, "-c", "import sys"], HERE))
     print(f"  floor of the tile phase, {len(tiles['tile'])} tiles: the jobs {full:.2f} CPU-s "
           f"= {full / decode:.2f}x the decode; start-up, imports, store read and bucketing "
           f"{unavoidable:.2f} CPU-s = {unavoidable / decode:.2f}x (of which a bare Python "
           f"start {start * len(tiles['tile']):.2f} CPU-s); the per-shell work "
           f"{full - unavoidable:.2f} CPU-s = {(full - unavoidable) / decode:.2f}x")
+    print(f"    the unavoidable part by stage, CPU-s (x the decode): "
+          f"{breakdown(tile_stages, decode)}")
     total = (cheapest + unavoidable) / decode
     print(f"  floor of store + tile phase: {total:.2f}x the decode, against "
           f"{(partition + full) / decode:.2f}x for this checkout")
