@@ -66,3 +66,21 @@ def test_cell_keys_computed_by_blocks_equal_the_whole_computation():
     part = np.floor((q - whole) * SUBDIVIDE).astype(np.int64)
     assert np.array_equal(keys, whole[:, 0] * index.ny + whole[:, 1])
     assert np.array_equal(sub, part[:, 0] * SUBDIVIDE + part[:, 1])
+
+
+def test_the_points_inside_do_not_depend_on_the_subdivision(monkeypatch):
+    import oysterflow.clip
+
+    rng = np.random.default_rng(11)
+    lattice = rng.integers(0, 2000, (200000, 2)) * 0.001  # many points on sub-cell sides
+    xyz = np.c_[lattice, np.zeros(len(lattice))]
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    wavy = np.c_[np.cos(a), 0.5 * np.sin(a)] * (0.4 + 0.04 * np.sin(7 * a))[:, None] + 1.0
+    polys = [shapely.Polygon(wavy), shapely.box(0.3, 0.3, 0.9, 0.6125)]
+    for subdivide in (1, 4, 8, 16):
+        monkeypatch.setattr(oysterflow.clip, "SUBDIVIDE", subdivide)
+        index = CellIndex(xyz, cell=0.02)
+        for poly in polys:
+            want = np.flatnonzero(shapely.contains_xy(poly, xyz[:, 0], xyz[:, 1]))
+            np.testing.assert_array_equal(np.sort(index.within(poly)), want)
+            assert index.count_within(poly) == len(want)
