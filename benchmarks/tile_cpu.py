@@ -16,12 +16,13 @@ On a reef that ``benchmarks/reef_scale.py`` generated (``outlines.gpkg`` and
   difference of ``length_3d`` and of every other numeric column;
 * with ``--floor``, the floor of the store and of the tile phase, as ratios
   to the decode: the partition's own decode alone (``iter_records``, one
-  process for all files), then the cheapest store write (that decode, cell
-  keys, one radix sort, the sorted raw int32 planes written: no per-cell
-  work at all) against this checkout's partition; and, over every tile of the reef, this checkout's
-  tile jobs against the part of them no per-shell code can avoid (a process
-  with the tile job's imports, its store read and one bucketing of its
-  points, as ``CellIndex`` does).
+  process for all the parts), then the cheapest store write (that decode,
+  part by part, cell keys, one radix sort, the sorted raw int32 planes
+  written: no per-cell work at all) against this checkout's partition;
+  and, over every tile of the reef, this checkout's tile jobs against the
+  part of them no per-shell code can avoid (a process with the tile job's
+  imports, its outlines and router, its store read and one bucketing of
+  its points, as ``CellIndex`` does), each by stage.
 
 CPU is ``getrusage`` of the children (user + system), so the ratios hold on a
 shared machine better than wall times. The baseline is another checkout's
@@ -94,12 +95,13 @@ def stage(name, t0=[0.0]):
 CHEAPEST_STORE = STAGES + """
 import sys, numpy as np
 from oysterflow import pointcloud
-from oysterflow.tiling.store import _cells_of
+from oysterflow.tiling.store import _cells_of, part_names, part_range
 stage("start-up and imports")
-for path, out in zip(sys.argv[2::2], sys.argv[3::2]):
-    n, done = pointcloud.check_file(path).point_count, 0
-    raw = np.empty((3, n), dtype=np.int32)
-    for chunk, scales, offsets in pointcloud.iter_records(path):  # the partition's decode
+files = [pointcloud.check_file(p) for p in sys.argv[3:]]
+for label, (path, part, n_parts) in part_names(files).items():  # the partition's parts
+    start, stop = part_range(path, part, n_parts)
+    raw, done = np.empty((3, stop - start), dtype=np.int32), 0
+    for chunk, scales, offsets in pointcloud.iter_records(path, start=start, stop=stop):
         for k, name in enumerate("XYZ"):
             raw[k, done:done + len(chunk)] = chunk[name]
         done += len(chunk)
@@ -109,12 +111,12 @@ for path, out in zip(sys.argv[2::2], sys.argv[3::2]):
     cx, cy = _cells_of(raw, scales, offsets, 0.5)
     cx -= cx.min()
     cy -= cy.min()
-    key = (cx * (cy.max() + 1) + cy).astype(np.uint16)  # a file's cells fit in 16 bits
+    key = (cx * (cy.max() + 1) + cy).astype(np.uint16)  # a part's cells fit in 16 bits
     stage("cell keys")
     order = np.argsort(key, kind="stable")
     counts = np.bincount(key)
     stage("radix sort")
-    with open(out, "wb") as f:
+    with open(f"{sys.argv[2]}/{label}.raw", "wb") as f:
         f.write(counts.tobytes())
         for k in range(3):
             f.write(np.take(raw[k], order).tobytes())
@@ -142,14 +144,16 @@ print(json.dumps(stages))
 
 def floor(args, work, clouds, decode, index, outlines, tiles):
     """The floor section (see the module docstring)."""
-    paths = [a for c in clouds for a in (str(c), str(work / f"{c.stem}.raw"))]
+    raw = work / "raw"
+    raw.mkdir(exist_ok=True)
+    paths = [str(raw), *map(str, clouds)]
     store_stages = {}
     own = sum(run([sys.executable, "-c", CHEAPEST_STORE, "decode", *paths], HERE,
                   {"RAYON_NUM_THREADS": "1"}, {}))
     cheapest = sum(run([sys.executable, "-c", CHEAPEST_STORE, "store", *paths], HERE,
                        {"RAYON_NUM_THREADS": "1"}, store_stages))
-    for c in clouds:
-        (work / f"{c.stem}.raw").unlink()
+    for path in raw.glob("*.raw"):
+        path.unlink()
     partition = args.partition_cpu
     print(f"  floor of the store: the partition's own decode (pointcloud.iter_records, one "
           f"process) {own:.2f} CPU-s = {own / decode:.2f}x the bare decode; the cheapest "
