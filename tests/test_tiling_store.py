@@ -221,7 +221,8 @@ def test_the_cloud_density_is_the_same_from_the_store_and_from_the_cloud(cloud, 
 
 @settings(max_examples=40, deadline=None)
 @given(base_x=st.integers(-3_000_000, 3_000_000), base_y=st.integers(-3_000_000, 3_000_000),
-       span=st.integers(1, 20_000), seed=st.integers(0, 2**16))
+       span=st.one_of(st.integers(1, 20_000), st.integers(65_536, 3_000_000)),
+       seed=st.integers(0, 2**16))
 def test_routing_a_cell_by_its_offsets_equals_routing_every_point(base_x, base_y, span, seed):
     import shapely
     from test_tiling import outlines_of
@@ -260,3 +261,18 @@ def test_a_changed_byte_inside_a_block_is_found(cloud, tmp_path):
     changed.write_bytes(bytes(data))
     with pytest.raises(OysterflowError, match="damaged point-store block"):
         store.read_bounds([changed], (-1e9, -1e9, 1e9, 1e9), "EPSG:25833")
+    # a table whose largest x offset is too small for its block
+    import shapely
+    from test_tiling import outlines_of
+
+    head = 16 + int(np.frombuffer(bytes(data[8:16]), dtype="<u8")[0])  # magic, size, header
+    table = np.frombuffer(bytes(data[head:head + table.nbytes]), dtype=store.CELL_TABLE).copy()
+    table["top"][:, 0] = 0
+    data = bytearray(parts[0].read_bytes())
+    data[head:head + table.nbytes] = table.tobytes()
+    changed.write_bytes(bytes(data))
+    outlines = outlines_of([shapely.Point(500001.0, 5300001.0).buffer(0.4)])
+    tiles = tiling.tile_index(outlines, tile_size=3.0)
+    router = tiling.router_of(tiles, 0, outlines)
+    with pytest.raises(OysterflowError, match="damaged point-store cell table"):
+        store.read_bounds([changed], tiling.halo_bounds(tiles, 0), "EPSG:25833", router=router)

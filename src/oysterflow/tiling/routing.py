@@ -124,10 +124,14 @@ class TileRouter:
         from ``bases``. Each distinct offset is routed once, into a table the
         points then look up: the same cells as :meth:`kept` computes point by
         point, at a fraction of the cost (a 0.5 m cell at 0.1 mm steps has
-        5,000 distinct offsets a side for hundreds of thousands of points).
+        5,000 distinct offsets a side for hundreds of thousands of points); a
+        cell with more distinct offsets than points is routed point by point.
         """
         if not self.layers:
             return np.empty(0, dtype=np.int64)
+        if max(tops) > 4 * len(columns[0]) + 65536:  # more distinct offsets than points
+            return self.kept(*(np.add(c, b) for c, b in zip(columns, bases, strict=True)),
+                             scales, offsets)
         axes = [self._axis_cells(np.arange(top + 1.0) + base, scale, offset, axis)
                 for axis, (base, top, scale, offset)
                 in enumerate(zip(bases, tops, scales, offsets, strict=True))]

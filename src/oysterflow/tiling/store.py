@@ -356,8 +356,12 @@ def read_bounds(parts, bounds, outlines_crs=None, points_crs: str = "check",
                 base = [float(b) for b in cell["base"]]
                 if transform is None and router is not None:
                     # routed on the stored offsets, then only the kept ones made coordinates
-                    keep = router.kept_offsets(columns[:2], base[:2], cell["top"][:2].tolist(),
-                                               scales[:2], offsets[:2])
+                    try:
+                        keep = router.kept_offsets(columns[:2], base[:2],
+                                                   cell["top"][:2].tolist(), scales[:2],
+                                                   offsets[:2])
+                    except IndexError:  # an offset beyond the table's largest
+                        raise OysterflowError(f"{path}: damaged point-store cell table") from None
                     m = len(columns[0]) if keep is None else len(keep)
                     kept = out[:, done:done + m]
                     for k in range(3):
