@@ -159,17 +159,41 @@ class _Outlines:
 def _draws(keys, n, spacing, digitising_error, seed):
     """Each outline's start vertex and its wobble (m, one value per vertex of the
     ring from that start), from a generator seeded by ``seed`` and the outline."""
-    from scipy.ndimage import gaussian_filter1d  # here: the figures import this module too
-
     start = np.empty(len(n), dtype=np.int64)
     noise = []
     for i, (key, size) in enumerate(zip(keys, n, strict=True)):
         rng = np.random.default_rng([*np.atleast_1d(seed), key])
         start[i] = rng.integers(size)
-        wobble = gaussian_filter1d(rng.normal(size=size),
-                                   sigma=max(WOBBLE / spacing[i], 0.5), mode="wrap")
+        wobble = wrapped_gaussian(rng.normal(size=size), max(WOBBLE / spacing[i], 0.5))
         noise.append(wobble * (digitising_error / max(wobble.std(), 1e-12)))
     return start, np.concatenate(noise)
+
+
+def wrapped_gaussian(values: np.ndarray, sigma: float, truncate: float = 4.0) -> np.ndarray:
+    """Gaussian smoothing of a closed ring of values (std ``sigma``, in vertices).
+
+    Bit for bit ``scipy.ndimage.gaussian_filter1d(values, sigma, mode="wrap")``
+    (the same weights, summed in the same order), without importing
+    ``scipy.ndimage``, which costs a tile job more than all its redraws.
+
+    Examples
+    --------
+    >>> wrapped_gaussian(np.array([0.0, 0.0, 3.0, 0.0]), 0.5).round(3).tolist()
+    [0.002, 0.319, 2.36, 0.319]
+    """
+    radius = int(truncate * float(sigma) + 0.5)
+    weights = np.exp(-0.5 / (sigma * sigma) * np.arange(-radius, radius + 1) ** 2)
+    weights /= weights.sum()
+    n = len(values)
+    windows = np.lib.stride_tricks.sliding_window_view(
+        values[np.arange(-radius, n + radius) % n], n)
+    # row 0 the centre, then the pairs j = radius .. 1 apart: scipy's order, the farthest
+    # first, kept by a reduction over rows (summed one row after the other)
+    terms = np.empty((radius + 1, n))
+    terms[0] = values * weights[radius]
+    np.add(windows[:radius], windows[2 * radius:radius:-1], out=terms[1:])
+    terms[1:] *= weights[:radius, None]
+    return np.add.reduce(terms, axis=0)
 
 
 def length_spread(polygons, params=None, draws: int = DRAWS,
