@@ -276,3 +276,11 @@ def test_a_changed_byte_inside_a_block_is_found(cloud, tmp_path):
     router = tiling.router_of(tiles, 0, outlines)
     with pytest.raises(OysterflowError, match="damaged point-store cell table"):
         store.read_bounds([changed], tiling.halo_bounds(tiles, 0), "EPSG:25833", router=router)
+
+
+def test_the_workflow_reruns_the_partition_when_the_store_format_changes():
+    # the partition rule's params carry the format, so a new one re-runs it
+    from pathlib import Path
+
+    common = (Path(__file__).parents[1] / "workflow/rules/common.smk").read_text()
+    assert f'STORE_FORMAT = "{store.MAGIC.decode()}"' in common

@@ -36,6 +36,8 @@ RESULTS = config["results"].rstrip("/")
 TILES_DIR = f"{RESULTS}/tiles"
 TILE_INDEX = f"{RESULTS}/tiles.parquet"
 STORE_DIR = f"{RESULTS}/store"
+# the store parts' format (oysterflow.tiling.store.MAGIC): a new one re-runs the partition
+STORE_FORMAT = "OYSTCEL2"
 EVALUATION_DIR = f"{RESULTS}/evaluation"
 PLOTS_DIR = f"{RESULTS}/plots"
 DEMO_DIR = config["demo"]["dir"].rstrip("/")

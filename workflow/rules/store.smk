@@ -15,6 +15,7 @@ rule partition:
         part=lambda wildcards: store_part(wildcards)["part"],
         parts=lambda wildcards: store_part(wildcards)["parts"],
         cell_size=config["store"]["cell_size"],
+        store_format=STORE_FORMAT,
     log:
         "logs/partition/{part}.log",
     # lazrs decodes on the job's threads; several parts share the cores
