@@ -243,10 +243,11 @@ def tile_index(outlines, tile_size: float, origin=(0.0, 0.0),
     tile_of[usable] = member
     shell_ids = np.empty(n_tiles, dtype=object)
     digests = []
+    wkb = shapely.to_wkb(outlines.polygons)  # one call: GEOS per outline costs more
     for t in range(n_tiles):
         rows = np.flatnonzero(tile_of == t)
         shell_ids[t] = outlines.ids[rows].tolist()
-        digests.append(_digest(outlines, rows, [tiles[k][t] for k in _HALO]))
+        digests.append(_digest(outlines, wkb, rows, [tiles[k][t] for k in _HALO]))
     tiles["n_outlines"] = np.array([len(s) for s in shell_ids], dtype=np.int64)
     tiles["digest"] = np.array(digests, dtype=object)
     tiles["shell_ids"] = shell_ids
@@ -257,15 +258,15 @@ def tile_index(outlines, tile_size: float, origin=(0.0, 0.0),
 
 
 
-def _digest(outlines, rows, halo) -> str:
-    """sha256 of everything a tile's results depend on from its outlines."""
+def _digest(outlines, wkb, rows, halo) -> str:
+    """sha256 of everything a tile's results depend on from its outlines
+    (``wkb``: their polygons as WKB, None where absent)."""
     h = hashlib.sha256()
     h.update(struct.pack("<4d", *halo))
     order = rows[np.argsort(outlines.ids[rows].astype(str), kind="stable")]
     for i in order:
         h.update(repr((outlines.ids[i], outlines.status[i], outlines.flags[i])).encode())
-        poly = outlines.polygons[i]
-        h.update(b"" if poly is None else shapely.to_wkb(poly))
+        h.update(wkb[i] or b"")
         for name in sorted(outlines.attributes):
             h.update(repr((name, outlines.attributes[name][i])).encode())
     return h.hexdigest()[:16]
