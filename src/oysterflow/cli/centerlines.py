@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
+from pathlib import Path
 
 from oysterflow.cli import options
+from oysterflow.errors import OysterflowError
 
 # the output is renamed into place and every thread joined when run returns
 QUICK_EXIT = True
@@ -20,8 +23,9 @@ def add_arguments(parser):
     parser.add_argument("--keep", nargs="*", default=[], metavar="FIELD",
                         help="outline fields to carry into the output")
     parser.add_argument("--threads", type=int, default=None,
-                        help="batches of shells run side by side on this many threads; the "
-                        "results do not depend on it (default: the CPUs this process may use)")
+                        help="batches of shells run side by side in this many worker "
+                        "processes (one: in this process); the results do not depend on it "
+                        "(default: the CPUs this process may use)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     options.add_settings(parser, Params, "central line (config section centerline; the "
                          "paper's defaults, docs/centerline.md)")
@@ -33,15 +37,16 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
 
     ``features`` come from :func:`oysterflow.outlines.read_outline_features`.
     Each batch of ``batch_size`` features is parsed, validated and measured,
-    and its lines encoded as WKB, on one of ``threads`` threads, so that of
-    the steps in between only GDAL's read runs alone; ``part(columns,
+    and its lines encoded as WKB, in one of ``threads`` worker processes
+    (:class:`Workers`; in this process on one thread, or for one batch), so
+    that of the steps in between only GDAL's read runs alone. Call it with
+    no other thread running (the workers are forked). ``part(columns,
     geometry, wkb)``, where given, is called with each batch's rows in
     order as they come (to write them while the next batches run);
     ``meanwhile()``, where given, is called once the batches are under way
-    on their threads (before the first batch, on one thread), and when it
-    raises, the batches not yet started are dropped. The batches are cut the
-    same way for any thread count, and each feature's row depends on that
-    feature only.
+    (before the first batch, on one thread), and when it raises, the batches
+    not yet done are dropped. The batches are cut the same way for any
+    thread count, and each feature's row depends on that feature only.
 
     Returns
     -------
@@ -49,8 +54,13 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
     geometry : ndarray of LineString or None
     wkb : ndarray of bytes or None
         ``geometry`` as ISO WKB, for :func:`oysterflow.geoparquet.write`.
+
+    Raises
+    ------
+    OysterflowError
+        Where a batch raised in its worker process, or the process died.
     """
-    from concurrent.futures import ThreadPoolExecutor
+    import contextlib
 
     import numpy as np
     import shapely
@@ -75,24 +85,189 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
         columns.update(outlines.attributes)
         return columns, geometry, shapely.to_wkb(geometry, flavor="iso")
 
+    def sent(rows):
+        # a worker sends arrays and WKB back, not geometry objects
+        columns, _, wkb = measure(rows)
+        return columns, wkb
+
+    def received(rows):
+        columns, wkb = rows
+        return columns, shapely.from_wkb(wkb), wkb
+
     parts, done = [], 0
-    with ThreadPoolExecutor(max(1, min(threads, len(batches)))) as pool:
-        results = (pool.map if threads > 1 else map)(measure, batches or [slice(0, 0)])
+    with contextlib.ExitStack() as stack:
+        if threads > 1 and len(batches) > 1:
+            workers = stack.enter_context(Workers(sent, batches, min(threads, len(batches))))
+            results = map(received, workers)
+        else:
+            results = map(measure, batches or [slice(0, 0)])
         if meanwhile is not None:
-            try:
-                meanwhile()
-            except BaseException:
-                pool.shutdown(cancel_futures=True)
-                raise
-        for rows in results:
-            parts.append(rows)
-            if part is not None:
-                part(*rows)
-            done += len(rows[1])
-            if progress is not None:
-                progress(done, n)
+            meanwhile()
+        try:
+            for rows in results:
+                parts.append(rows)
+                if part is not None:
+                    part(*rows)
+                done += len(rows[1])
+                if progress is not None:
+                    progress(done, n)
+        except WorkerError as exc:
+            rows = batches[exc.index]
+            raise OysterflowError(f"the central lines of features {rows.start + 1}-"
+                                  f"{min(rows.stop, n)}: {exc}") from None
     columns = {key: np.concatenate([p[0][key] for p in parts]) for key in parts[0][0]}
     return columns, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts])
+
+
+class WorkerError(OysterflowError):
+    """``fn`` raised in a worker process of :class:`Workers`, or the process
+    died, on the item at ``index``."""
+
+    def __init__(self, index, message):
+        super().__init__(message)
+        self.index = index
+
+
+class Workers:
+    """``fn(item)`` for each of ``items``, computed in ``processes`` worker
+    processes forked from this one, iterated in the order of ``items``.
+
+    The workers are forked on entry, from this process as it is: they
+    inherit ``fn`` and ``items``, so only the items' indices and ``fn``'s
+    results (which must pickle) pass through their pipes. This process
+    must have no other thread then (a lock another thread holds at the fork
+    stays held in the child). Each worker is handed the next item as soon as
+    it sends back a result, so a worker slowed by other load takes fewer. A
+    worker ignores Ctrl-C (which reaches every process of the command), and
+    ends when its pipe closes, also when this process dies. On leaving the
+    block, for any reason, the workers still computing are ended, and all
+    are reaped.
+
+    Raises
+    ------
+    WorkerError
+        When ``fn`` raises in a worker (the message gives its type, message
+        and the line that raised), or a worker dies (its exit status).
+
+    Examples
+    --------
+    >>> with Workers(abs, [-1, 2, -3], 2) as results:
+    ...     list(results)
+    [1, 2, 3]
+    """
+
+    def __init__(self, fn, items, processes: int):
+        self.fn, self.items, self.processes = fn, items, processes
+        self.pids, self.tasks, self.results = [], [], []
+        self.busy = {}  # worker -> index of the item it computes
+        self.next = 0
+
+    def __enter__(self):
+        import multiprocessing.connection as connection
+        import signal
+
+        try:
+            for _ in range(self.processes):
+                task_out, task_in = connection.Pipe(duplex=False)
+                result_out, result_in = connection.Pipe(duplex=False)
+                # a Ctrl-C before the child ignores it would stop the child
+                signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+                try:
+                    pid = os.fork()
+                    if pid == 0:
+                        signal.signal(signal.SIGINT, signal.SIG_IGN)
+                        for pipe in (task_in, result_out, *self.tasks, *self.results):
+                            pipe.close()
+                        self._serve(task_out, result_in)
+                finally:
+                    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+                task_out.close()
+                result_in.close()
+                self.pids.append(pid)
+                self.tasks.append(task_in)
+                self.results.append(result_out)
+            for worker in range(self.processes):
+                self._hand(worker)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _serve(self, tasks, results):
+        """A worker's life: compute the items whose indices come through
+        ``tasks``, send ``(True, result)`` or ``(False, message)`` through
+        ``results``, and end the process when ``tasks`` closes."""
+        import gc
+        import traceback
+
+        code = 1
+        try:
+            # the collector need not walk the objects inherited (each page it
+            # touches would be copied)
+            gc.freeze()
+            while True:
+                try:
+                    index = tasks.recv()
+                except EOFError:
+                    break
+                try:
+                    reply = (True, self.fn(self.items[index]))
+                except Exception as exc:
+                    where = traceback.extract_tb(exc.__traceback__)[-1]
+                    reply = (False, f"{type(exc).__name__}: {exc} ({Path(where.filename).name}, "
+                                    f"line {where.lineno}, in {where.name})")
+                results.send(reply)
+            code = 0
+        finally:
+            os._exit(code)
+
+    def _hand(self, worker):
+        if self.next < len(self.items):
+            self.tasks[worker].send(self.next)
+            self.busy[worker] = self.next
+            self.next += 1
+
+    def __iter__(self):
+        import multiprocessing.connection as connection
+
+        done = {}
+        for index in range(len(self.items)):
+            while index not in done:
+                for pipe in connection.wait([self.results[w] for w in self.busy]):
+                    worker = self.results.index(pipe)
+                    item = self.busy.pop(worker)
+                    try:
+                        ok, value = pipe.recv()
+                    except (EOFError, OSError):
+                        raise WorkerError(item, f"its worker process died (exit status "
+                                                f"{self._reap(worker)})") from None
+                    if not ok:
+                        raise WorkerError(item, f"{value}, in a worker process")
+                    self._hand(worker)
+                    done[item] = value
+            yield done.pop(index)
+
+    def _reap(self, worker):
+        """Wait for a worker's end; returns its exit status (negative: the signal)."""
+        pid, self.pids[worker] = self.pids[worker], None
+        return os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
+
+    def close(self):
+        """End the workers still computing (SIGTERM); the others end as their
+        pipes close. Reap them all."""
+        import signal
+
+        for pipe in (*self.tasks, *self.results):
+            pipe.close()
+        for worker, pid in enumerate(self.pids):
+            if pid is not None:
+                if worker in self.busy:
+                    os.kill(pid, signal.SIGTERM)
+                self._reap(worker)
+        self.busy.clear()
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def run(args):
@@ -101,15 +276,17 @@ def run(args):
 
     from oysterflow import cli
     from oysterflow.centerline import Params
-    from oysterflow.errors import OysterflowError
     from oysterflow.outlines import check_crs, read_outline_features
-    from oysterflow.tiling import available_cpus
 
     started = time.perf_counter()
     params = options.settings(args, Params)
     if args.threads is not None and args.threads < 1:
         raise OysterflowError("--threads must be at least 1")
-    threads = args.threads or available_cpus()
+    threads = args.threads
+    if threads is None:
+        from oysterflow.tiling import available_cpus
+
+        threads = available_cpus()
     if cli.own_process() and "pyogrio" not in sys.modules:
         # pyogrio reads and writes without pyarrow and pyproj (only its Arrow
         # and geopandas functions need them); they load below, while the
@@ -130,8 +307,8 @@ def run(args):
 
     def meanwhile():
         # pyproj and pyarrow load, and a non-metric CRS is refused, while the
-        # first batches run (on one thread, before them); nothing is written
-        # before the CRS is checked
+        # first batches run (on one thread, before them; the workers were
+        # forked without them); nothing is written before the CRS is checked
         crs.append(check_crs(features["crs"]))
         importlib.import_module("oysterflow.geoparquet")
 
