@@ -134,14 +134,13 @@ class Workers:
 
     The workers are forked on entry, from this process as it is: they
     inherit ``fn`` and ``items``, so only the items' indices and ``fn``'s
-    results (which must pickle) pass through their pipes. This process
-    must have no other thread then (a lock another thread holds at the fork
-    stays held in the child). Each worker is handed the next item as soon as
-    it sends back a result, so a worker slowed by other load takes fewer. A
-    worker ignores Ctrl-C (which reaches every process of the command), and
-    ends when its pipe closes, also when this process dies. On leaving the
-    block, for any reason, the workers still computing are ended, and all
-    are reaped.
+    results (pickled) pass through their pipes. This process must have no
+    other thread then (a lock another thread holds at the fork stays held in
+    the child). Each worker is handed the next item as soon as it sends back
+    a result, so a worker slowed by other load takes fewer. A worker ignores
+    Ctrl-C (which reaches every process of the command), and ends when its
+    pipe closes, also when this process dies. On leaving the block, for any
+    reason, the workers still computing are ended, and all are reaped.
 
     Raises
     ------
@@ -158,34 +157,31 @@ class Workers:
 
     def __init__(self, fn, items, processes: int):
         self.fn, self.items, self.processes = fn, items, processes
-        self.pids, self.tasks, self.results = [], [], []
+        self.pids, self.tasks, self.results = [], [], []  # per worker
         self.busy = {}  # worker -> index of the item it computes
         self.next = 0
 
     def __enter__(self):
-        import multiprocessing.connection as connection
         import signal
 
         try:
             for _ in range(self.processes):
-                task_out, task_in = connection.Pipe(duplex=False)
-                result_out, result_in = connection.Pipe(duplex=False)
-                # a Ctrl-C before the child ignores it would stop the child
+                task_out, task_in = os.pipe()
+                result_out, result_in = os.pipe()
+                # a Ctrl-C before the child ignores it would stop the child, and
+                # one before the parent knows the child would orphan it
                 signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
                 try:
                     pid = os.fork()
                     if pid == 0:
-                        signal.signal(signal.SIGINT, signal.SIG_IGN)
-                        for pipe in (task_in, result_out, *self.tasks, *self.results):
-                            pipe.close()
-                        self._serve(task_out, result_in)
+                        self._serve(task_out, result_in, (task_in, result_out))
+                    os.close(task_out)
+                    os.close(result_in)
+                    self.pids.append(pid)
+                    self.tasks.append(task_in)
+                    self.results.append(open(result_out, "rb"))
                 finally:
                     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-                task_out.close()
-                result_in.close()
-                self.pids.append(pid)
-                self.tasks.append(task_in)
-                self.results.append(result_out)
             for worker in range(self.processes):
                 self._hand(worker)
         except BaseException:
@@ -193,52 +189,61 @@ class Workers:
             raise
         return self
 
-    def _serve(self, tasks, results):
+    def _serve(self, tasks, results, parent_ends):
         """A worker's life: compute the items whose indices come through
-        ``tasks``, send ``(True, result)`` or ``(False, message)`` through
-        ``results``, and end the process when ``tasks`` closes."""
+        ``tasks`` (4 bytes each), send ``(True, result)`` or ``(False,
+        message)`` through ``results``, and end the process when ``tasks``
+        closes."""
         import gc
+        import pickle
+        import signal
         import traceback
 
         code = 1
         try:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            # the other workers' pipes, and the parent's ends of this one's
+            for fd in (*parent_ends, *self.tasks):
+                os.close(fd)
+            for pipe in self.results:
+                pipe.close()
             # the collector need not walk the objects inherited (each page it
-            # touches would be copied)
+            # touched would be copied)
             gc.freeze()
-            while True:
-                try:
-                    index = tasks.recv()
-                except EOFError:
-                    break
-                try:
-                    reply = (True, self.fn(self.items[index]))
-                except Exception as exc:
-                    where = traceback.extract_tb(exc.__traceback__)[-1]
-                    reply = (False, f"{type(exc).__name__}: {exc} ({Path(where.filename).name}, "
-                                    f"line {where.lineno}, in {where.name})")
-                results.send(reply)
+            with open(results, "wb") as out:
+                while len(task := os.read(tasks, 4)) == 4:
+                    try:
+                        reply = (True, self.fn(self.items[int.from_bytes(task, "little")]))
+                    except Exception as exc:
+                        where = traceback.extract_tb(exc.__traceback__)[-1]
+                        reply = (False, f"{type(exc).__name__}: {exc} ({Path(where.filename).name}"
+                                        f", line {where.lineno}, in {where.name})")
+                    pickle.dump(reply, out, protocol=pickle.HIGHEST_PROTOCOL)
+                    out.flush()
             code = 0
         finally:
             os._exit(code)
 
     def _hand(self, worker):
         if self.next < len(self.items):
-            self.tasks[worker].send(self.next)
+            os.write(self.tasks[worker], self.next.to_bytes(4, "little"))
             self.busy[worker] = self.next
             self.next += 1
 
     def __iter__(self):
-        import multiprocessing.connection as connection
+        import pickle
+        import select
 
         done = {}
         for index in range(len(self.items)):
             while index not in done:
-                for pipe in connection.wait([self.results[w] for w in self.busy]):
+                ready, _, _ = select.select([self.results[w] for w in self.busy], [], [])
+                for pipe in ready:
                     worker = self.results.index(pipe)
                     item = self.busy.pop(worker)
                     try:
-                        ok, value = pipe.recv()
-                    except (EOFError, OSError):
+                        ok, value = pickle.load(pipe)
+                    except (EOFError, OSError, pickle.UnpicklingError):
                         raise WorkerError(item, f"its worker process died (exit status "
                                                 f"{self._reap(worker)})") from None
                     if not ok:
@@ -257,13 +262,16 @@ class Workers:
         pipes close. Reap them all."""
         import signal
 
-        for pipe in (*self.tasks, *self.results):
+        for fd in self.tasks:
+            os.close(fd)
+        for pipe in self.results:
             pipe.close()
         for worker, pid in enumerate(self.pids):
             if pid is not None:
                 if worker in self.busy:
                     os.kill(pid, signal.SIGTERM)
                 self._reap(worker)
+        self.pids, self.tasks, self.results = [], [], []
         self.busy.clear()
 
     def __exit__(self, *exc):
