@@ -5,7 +5,10 @@ Prints, in one run on the same generated outlines:
 - ms per shell of :func:`oysterflow.centerline.centerlines` (in process, one thread);
 - the wall time of ``oysterflow centerlines`` from a GeoPackage to GeoParquet for
   the Stetten count of 10,284 outlines, start-up included, on one thread and on
-  ``--threads`` threads (runs alternated, best of ``--repeat``), and the ratio;
+  ``--threads`` threads (worker processes; runs alternated, best of ``--repeat``),
+  and the ratio; with each run's CPU time (user + system, of the command and
+  its workers), which other load on the machine changes less than the wall
+  time;
 - how many cores the machine lent the run: the speed-up of a GIL-free task
   (numpy's sort) on two threads against one, measured between the command's
   runs, and the load average before and after: on a shared machine the
@@ -36,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -100,6 +104,20 @@ def timed(fn):
     return time.perf_counter() - start
 
 
+def children_cpu():
+    """CPU seconds (user + system) of this process's children waited for so far."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def timed_command(cmd, env, cpu):
+    """Wall seconds of running ``cmd``; its CPU seconds are appended to ``cpu``."""
+    before = children_cpu()
+    wall = timed(lambda: subprocess.run(cmd, check=True, env=env, capture_output=True))
+    cpu.append(children_cpu() - before)
+    return wall
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--mix", choices=["reef", "simple"], default="reef")
@@ -127,6 +145,7 @@ def main():
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     walls, theirs, spare = {1: [], args.threads: []}, [], []
+    cpus = {threads: [] for threads in walls}
     base = {threads: [] for threads in walls}
     base_env = None if args.baseline is None else {**env, "PYTHONPATH": args.baseline}
     load_before = os.getloadavg()
@@ -146,8 +165,7 @@ def main():
             # alternated, pygeoops too: the machine's speed drifts
             for threads in walls:
                 cmd = cmd_of(gpkg, Path(tmp), threads)
-                walls[threads].append(timed(lambda c=cmd: subprocess.run(
-                    c, check=True, env=env, capture_output=True)))
+                walls[threads].append(timed_command(cmd, env, cpus[threads]))
                 if base_env is not None:
                     base[threads].append(timed(lambda c=cmd: subprocess.run(
                         c, check=True, env=base_env, capture_output=True)))
@@ -162,8 +180,9 @@ def main():
     for threads, wall in best.items():
         print(f"oysterflow centerlines --threads {threads}, GeoPackage -> GeoParquet: "
               f"{wall:.2f} s wall, {wall / len(shells) * 1e3:.3f} ms per shell, start-up, "
-              f"reading and writing included (runs: "
-              + ", ".join(f"{w:.2f}" for w in walls[threads]) + ")")
+              f"reading and writing included (runs, wall / CPU s: "
+              + ", ".join(f"{w:.2f} / {c:.2f}" for w, c in zip(walls[threads], cpus[threads],
+                                                                 strict=True)) + ")")
     for threads, runs in base.items() if base_env is not None else ():
         print(f"baseline {args.baseline} --threads {threads}: {min(runs):.2f} s wall (runs: "
               + ", ".join(f"{w:.2f}" for w in runs) + f"); this tree / baseline, best against "

@@ -212,7 +212,7 @@ def test_ctrl_c_stops_the_command_and_its_workers(tmp_path):
     assert proc.returncode == 130
     assert err.strip().splitlines()[-1] == "oysterflow centerlines: interrupted"
     assert "Traceback" not in err
-    assert not out.exists()
+    assert list(tmp_path.glob("*stopped*")) == []  # nor its temporary file
     assert _gone(str(out))
 
 
