@@ -123,7 +123,8 @@ def main():
     ap.add_argument("--mix", choices=["reef", "simple"], default="reef")
     ap.add_argument("--n", type=int, default=STETTEN_COUNT, help="outlines")
     ap.add_argument("--sample", type=int, default=300, help="outlines timed with pygeoops")
-    ap.add_argument("--threads", type=int, default=2, help="threads of the second command run")
+    ap.add_argument("--threads", type=int, default=2,
+                    help="--threads of the second command run (its worker processes)")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each timing (best kept)")
     ap.add_argument("--baseline", metavar="SRC",
                     help="also time the command of this source tree, alternated")

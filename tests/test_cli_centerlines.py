@@ -103,6 +103,19 @@ def test_the_table_is_the_same_on_1_2_and_3_threads_in_the_input_order(mix, tmp_
     assert children() == []
 
 
+def test_without_fork_the_batches_run_on_threads_with_the_same_table(tmp_path, monkeypatch):
+    import oysterflow.cli.centerlines as command
+
+    features = read_outline_features(written(tmp_path, outlines(60, "reef")))
+    one, _, wkb = centerline_table(features, Params(), threads=1, batch_size=25)
+    monkeypatch.setattr(command, "FORK", False)
+    monkeypatch.setattr(os, "fork", None)  # never called
+    other, _, other_wkb = centerline_table(features, Params(), threads=2, batch_size=25)
+    for key in one:
+        assert np.array_equal(other[key], one[key], equal_nan=one[key].dtype.kind == "f"), key
+    assert list(other_wkb) == list(wkb)
+
+
 def test_the_command_writes_the_same_file_on_1_and_2_threads(tmp_path):
     # two batches of the command's 1000
     path = written(tmp_path, outlines(1030, "simple"))

@@ -13,6 +13,10 @@ from oysterflow.errors import OysterflowError
 # the output is renamed into place and every thread joined when run returns
 QUICK_EXIT = True
 
+# Batches run in forked worker processes; where fork is missing, or unsafe
+# without exec (macOS: system frameworks), on threads.
+FORK = hasattr(os, "fork") and sys.platform != "darwin"
+
 
 def add_arguments(parser):
     from oysterflow.centerline import Params
@@ -38,8 +42,9 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
     ``features`` come from :func:`oysterflow.outlines.read_outline_features`.
     Each batch of ``batch_size`` features is parsed, validated and measured,
     and its lines encoded as WKB, in one of ``threads`` worker processes
-    (:class:`Workers`; in this process on one thread, or for one batch), so
-    that of the steps in between only GDAL's read runs alone. Call it with
+    (:class:`Workers`; in this process on one thread, or for one batch; on
+    threads where :data:`FORK` is false), so that of the steps in between
+    only GDAL's read runs alone. Call it with
     no other thread running (the workers are forked). ``part(columns,
     geometry, wkb)``, where given, is called with each batch's rows in
     order as they come (to write them while the next batches run);
@@ -96,9 +101,15 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
 
     parts, done = [], 0
     with contextlib.ExitStack() as stack:
-        if threads > 1 and len(batches) > 1:
+        if threads > 1 and len(batches) > 1 and FORK:
             workers = stack.enter_context(Workers(sent, batches, min(threads, len(batches))))
             results = map(received, workers)
+        elif threads > 1 and len(batches) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            pool = stack.enter_context(ThreadPoolExecutor(threads))
+            stack.callback(pool.shutdown, cancel_futures=True)  # when meanwhile() raises
+            results = pool.map(measure, batches)
         else:
             results = map(measure, batches or [slice(0, 0)])
         if meanwhile is not None:
