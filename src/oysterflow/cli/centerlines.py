@@ -101,20 +101,20 @@ def centerline_table(features, params, progress=None, threads=1, batch_size=1000
 
     parts, done = [], 0
     with contextlib.ExitStack() as stack:
-        if threads > 1 and len(batches) > 1 and FORK:
-            workers = stack.enter_context(Workers(sent, batches, min(threads, len(batches))))
-            results = map(received, workers)
-        elif threads > 1 and len(batches) > 1:
-            from concurrent.futures import ThreadPoolExecutor
-
-            pool = stack.enter_context(ThreadPoolExecutor(threads))
-            stack.callback(pool.shutdown, cancel_futures=True)  # when meanwhile() raises
-            results = pool.map(measure, batches)
-        else:
-            results = map(measure, batches or [slice(0, 0)])
-        if meanwhile is not None:
-            meanwhile()
         try:
+            if threads > 1 and len(batches) > 1 and FORK:
+                workers = stack.enter_context(Workers(sent, batches, min(threads, len(batches))))
+                results = map(received, workers)
+            elif threads > 1 and len(batches) > 1:
+                from concurrent.futures import ThreadPoolExecutor
+
+                pool = stack.enter_context(ThreadPoolExecutor(threads))
+                stack.callback(pool.shutdown, cancel_futures=True)  # when meanwhile() raises
+                results = pool.map(measure, batches)
+            else:
+                results = map(measure, batches or [slice(0, 0)])
+            if meanwhile is not None:
+                meanwhile()
             for rows in results:
                 parts.append(rows)
                 if part is not None:
@@ -237,9 +237,11 @@ class Workers:
 
     def _hand(self, worker):
         if self.next < len(self.items):
-            os.write(self.tasks[worker], self.next.to_bytes(4, "little"))
-            self.busy[worker] = self.next
-            self.next += 1
+            self.busy[worker], self.next = self.next, self.next + 1
+            try:
+                os.write(self.tasks[worker], self.busy[worker].to_bytes(4, "little"))
+            except BrokenPipeError:
+                raise self._died(worker) from None
 
     def __iter__(self):
         import pickle
@@ -251,17 +253,21 @@ class Workers:
                 ready, _, _ = select.select([self.results[w] for w in self.busy], [], [])
                 for pipe in ready:
                     worker = self.results.index(pipe)
-                    item = self.busy.pop(worker)
                     try:
                         ok, value = pickle.load(pipe)
                     except (EOFError, OSError, pickle.UnpicklingError):
-                        raise WorkerError(item, f"its worker process died (exit status "
-                                                f"{self._reap(worker)})") from None
+                        raise self._died(worker) from None
+                    item = self.busy.pop(worker)
                     if not ok:
                         raise WorkerError(item, f"{value}, in a worker process")
                     self._hand(worker)
                     done[item] = value
             yield done.pop(index)
+
+    def _died(self, worker):
+        """The error of a worker found dead, reaped, on the item it had."""
+        return WorkerError(self.busy.pop(worker), f"its worker process died (exit status "
+                                                  f"{self._reap(worker)})")
 
     def _reap(self, worker):
         """Wait for a worker's end; returns its exit status (negative: the signal)."""
