@@ -72,3 +72,19 @@ def test_writer_leaves_nothing_when_its_block_fails(tmp_path):
         out.write({"n": np.array([1])}, np.array([shapely.Point(0, 0)]))
         raise RuntimeError("killed")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_read_without_geometry_or_crs_gives_the_same_columns(tmp_path):
+    path = tmp_path / "t.parquet"
+    lines = np.array([shapely.LineString([(0, 0), (1, 2)]), None], dtype=object)
+    geoparquet.write(path, {"n": np.array([1, 2]), "w": np.array([0.5, -1.5])}, lines,
+                     crs="EPSG:25833")
+    table, geometry, crs = geoparquet.read(path)
+    bare, no_geometry, no_crs = geoparquet.read(path, read_geometry=False, read_crs=False)
+    assert bare.equals(table) and bare.column_names == ["n", "w"]
+    assert no_geometry is None and no_crs is None
+    assert crs.to_epsg() == 25833 and shapely.equals(geometry[0], lines[0]) and geometry[1] is None
+    plain = tmp_path / "plain.parquet"
+    pq.write_table(pa.table({"n": [1]}), plain)
+    with pytest.raises(geoparquet.OysterflowError, match="not GeoParquet"):
+        geoparquet.read(plain, read_geometry=False)

@@ -241,31 +241,40 @@ def _variable_width(items, binary):
         pa.py_buffer(b"".join(encoded))])
 
 
-def read(path, geometry_column: str | None = None):
+def read(path, geometry_column: str | None = None, read_geometry: bool = True,
+         read_crs: bool = True):
     """Read a GeoParquet file.
+
+    With ``read_geometry=False`` the geometry column is not read, and with
+    ``read_crs=False`` its CRS is not parsed (nor pyproj imported): both are
+    returned as None.
 
     Returns
     -------
     table : pyarrow.Table
         The attribute columns (the geometry column removed).
-    geometry : ndarray of shapely geometries
+    geometry : ndarray of shapely geometries, or None
     crs : pyproj.CRS or None
     """
     path = Path(path)
     try:  # not pq.read_table: its dataset layer imports pandas, 0.2-0.3 s of every job
-        table = pq.ParquetFile(path).read()
+        f = pq.ParquetFile(path)
+        meta = f.schema_arrow.metadata or {}
+        if GEO_KEY not in meta:
+            raise OysterflowError(f"{path} is Parquet but not GeoParquet (no 'geo' metadata)")
+        geo = json.loads(meta[GEO_KEY])
+        name = geometry_column or geo["primary_column"]
+        table = f.read(columns=None if read_geometry else
+                       [c for c in f.schema_arrow.names if c != name])
     except (OSError, pa.ArrowInvalid) as exc:
         raise OysterflowError(f"cannot read GeoParquet file {path}: {exc}") from None
-    meta = table.schema.metadata or {}
-    if GEO_KEY not in meta:
-        raise OysterflowError(f"{path} is Parquet but not GeoParquet (no 'geo' metadata)")
-    geo = json.loads(meta[GEO_KEY])
-    name = geometry_column or geo["primary_column"]
-    geometry = shapely.from_wkb(table.column(name).to_numpy(zero_copy_only=False))
+    geometry = crs = None
+    if read_geometry:
+        geometry = shapely.from_wkb(table.column(name).to_numpy(zero_copy_only=False))
+        table = table.drop_columns([name])
     crs_json = geo["columns"][name].get("crs", "OGC:CRS84")
-    crs = None
-    if crs_json is not None:
+    if read_crs and crs_json is not None:
         from pyproj import CRS
 
         crs = CRS.from_user_input(crs_json)
-    return table.drop_columns([name]), geometry, crs
+    return table, geometry, crs

@@ -10,7 +10,6 @@ map and the gallery, which reads the outlines of its own shells alone).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -51,21 +50,10 @@ def read_columns(path, geometry: bool = True):
     """The columns of a GeoParquet file as numpy arrays; its geometry (shapely,
     under ``geometry``) only when asked. Its CRS is not read: a figure has no
     use for it, and pyproj takes a share of a figure job's start-up."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-    import shapely
-
-    try:
-        f = pq.ParquetFile(path)
-        meta = f.schema_arrow.metadata or {}
-        name = json.loads(meta[geoparquet.GEO_KEY])["primary_column"]
-        names = [c for c in f.schema_arrow.names if geometry or c != name]
-        table = f.read(columns=names)
-    except (OSError, pa.ArrowInvalid, KeyError, ValueError) as exc:
-        raise OysterflowError(f"cannot read GeoParquet file {path}: {exc}") from None
-    out = {c: table.column(c).to_numpy(zero_copy_only=False) for c in names if c != name}
+    table, shapes, _ = geoparquet.read(path, read_geometry=geometry, read_crs=False)
+    out = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
     if geometry:
-        out["geometry"] = shapely.from_wkb(table.column(name).to_numpy(zero_copy_only=False))
+        out["geometry"] = shapes
     return out
 
 
