@@ -261,8 +261,11 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
     path = Path(path)
     if not path.exists():
         raise OysterflowError(f"{what} file not found: {path}")
-    meta, fids, shapes, field_data, wkb = _read_features(
-        path, layer, what, bbox, geometry=geometry and ids is None)
+    # with ids, GDAL reads the features asked for again, by feature id; a
+    # GeoParquet file is read whole, once
+    whole = geometry and (ids is None or _is_geoparquet(path))
+    meta, fids, shapes, field_data, wkb = _read_features(path, layer, what, bbox,
+                                                         geometry=whole)
     fields = list(meta["fields"])
     values = dict(zip(fields, field_data, strict=True))
     feature_ids, id_name = _ids(values, fids, meta, id_field, path)
@@ -278,7 +281,7 @@ def read_features(path, layer=None, id_field=None, keep_fields=(), what="outline
         rows = np.flatnonzero(match(feature_ids, np.asarray(ids)) >= 0)
         feature_ids, values = feature_ids[rows], {f: np.asarray(v)[rows] for f, v in values.items()}
         if geometry:
-            shapes, wkb = _read_rows(path, layer, what, bbox, fids, rows)
+            shapes, wkb = (shapes[rows], wkb) if whole else _read_rows(path, layer, fids, rows)
     if wkb and parse:
         shapes, wkb = from_wkb(shapes), False
     return {
@@ -307,7 +310,7 @@ def _read_features(path, layer, what, bbox=None, geometry=True):
     if _is_geoparquet(path):
         from oysterflow import geoparquet
 
-        table, shapes, crs = geoparquet.read(path)
+        table, shapes, crs = geoparquet.read(path, read_geometry=geometry or bbox is not None)
         meta = {"fields": table.column_names, "crs": crs, "fid_column": None,
                 "geometry_type": None}
         columns = [table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names]
@@ -327,12 +330,9 @@ def _read_features(path, layer, what, bbox=None, geometry=True):
     return meta, fids, wkb, field_data, geometry
 
 
-def _read_rows(path, layer, what, bbox, fids, rows):
-    """The geometry of the features at ``rows`` of a first read (of ``bbox``) that
-    gave ``fids``: ``(geometry, wkb)``, WKB read by feature id where GDAL reads
-    the file."""
-    if _is_geoparquet(path):  # read whole: pyarrow reads a column at once
-        return _read_features(path, layer, what, bbox)[2][rows], False
+def _read_rows(path, layer, fids, rows):
+    """The geometry of the features at ``rows`` of a first read by GDAL that gave
+    ``fids``: ``(geometry, wkb)``, WKB read by feature id."""
     import pyogrio
 
     if not len(rows):
