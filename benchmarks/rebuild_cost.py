@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -35,9 +34,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reef_scale import JobSampler, append_outlines, children_cpu  # noqa: E402
+from reef_scale import append_outlines, children_cpu, run_workflow  # noqa: E402
 
-PYTHON = Path(sys.executable)
 RESULTS = ("shells.parquet", "reef_summary.csv", "carbonate.csv")
 
 
@@ -54,18 +52,10 @@ def clone(run_dir: Path, out: Path) -> None:
 def rebuild(tree: Path, run: Path) -> dict:
     """The rebuild of ``run`` with ``tree``'s code: wall, CPU and CPU per command."""
     env = dict(os.environ, PYTHONPATH=str(tree / "src"))
-    sampler = JobSampler()
-    sampler.start()
     load = os.getloadavg()[0]
     t0, c0 = time.perf_counter(), children_cpu()
-    proc = subprocess.run([str(PYTHON.with_name("snakemake")), "-s", str(tree / "Snakefile"),
-                           "--directory", str(run), "--configfile", str(run / "config.yaml"),
-                           "--cores", "2"], capture_output=True, text=True, env=env)
-    wall, cpu = time.perf_counter() - t0, children_cpu() - c0
-    sampler.stop.set()
-    sampler.join()
-    if proc.returncode:
-        raise SystemExit(f"rebuild failed in {run}:\n{proc.stderr[-4000:]}")
+    wall, _, sampler = run_workflow(run, run / "config.yaml", tree / "Snakefile", env)
+    cpu = children_cpu() - c0
     commands = {c: sampler.command_cpu(c) for c in sorted(sampler.seen)}
     jobs = {c: len(sampler.seen[c][3]) for c in commands}
     # each command's first and last time seen, s from the start of snakemake

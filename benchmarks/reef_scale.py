@@ -218,14 +218,15 @@ def slurm_plugin_wait() -> float:
     return time.perf_counter() - t0
 
 
-def run_workflow(workdir: Path, config: Path):
-    """``snakemake --cores 2`` in ``workdir``: (wall s, stdout+stderr, sampler)."""
+def run_workflow(workdir: Path, config: Path, snakefile: Path = SNAKEFILE, env=None):
+    """``snakemake --cores 2`` in ``workdir`` (with ``snakefile``, in ``env``):
+    (wall s, stdout+stderr, sampler)."""
     sampler = JobSampler()
     sampler.start()
     t0 = time.perf_counter()
-    proc = subprocess.run([str(PYTHON.with_name("snakemake")), "-s", str(SNAKEFILE),
+    proc = subprocess.run([str(PYTHON.with_name("snakemake")), "-s", str(snakefile),
                            "--directory", str(workdir), "--configfile", str(config),
-                           "--cores", "2"], capture_output=True, text=True)
+                           "--cores", "2"], capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
     sampler.stop.set()
     sampler.join()
