@@ -18,7 +18,8 @@ import oysterflow.centerline
 from oysterflow import synth
 from oysterflow.centerline import Params
 from oysterflow.cli import main
-from oysterflow.cli.centerlines import Workers, centerline_table
+from oysterflow.cli.centerlines import centerline_table
+from oysterflow.cli.processes import Workers
 from oysterflow.errors import OysterflowError
 from oysterflow.outlines import read_outline_features, write_vector
 
@@ -198,14 +199,16 @@ def test_workers_serve_items_in_order_and_a_worker_error_names_its_item():
     assert children() == []
 
 
-def _command(tmp_path, n):
+def _command(tmp_path, n, written_to=False):
+    """The command on ``n`` outlines, once its writer and workers are under
+    way (with ``written_to``, once the writer has written a part)."""
     path = written(tmp_path, outlines(n, "simple"))
     out = tmp_path / "stopped.parquet"
     proc = subprocess.Popen([sys.executable, "-m", "oysterflow", "centerlines", str(path), "-o",
                              str(out), "--threads", "2"], stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     deadline = time.monotonic() + 60
-    while len(children(proc.pid)) < 2:  # the workers are under way
+    while len(children(proc.pid)) < 3 or (written_to and not list(tmp_path.glob(".stopped*"))):
         assert proc.poll() is None and time.monotonic() < deadline
         time.sleep(0.02)
     return proc, out
@@ -230,7 +233,78 @@ def test_ctrl_c_stops_the_command_and_its_workers(tmp_path):
 
 
 def test_the_workers_end_when_the_command_is_killed(tmp_path):
-    proc, out = _command(tmp_path, 6000)
+    proc, out = _command(tmp_path, 6000, written_to=True)
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=60)
     assert _gone(str(out))  # each ends once its batch is done
+    # the writer removed the file it had begun
+    assert list(tmp_path.glob("*stopped*")) == []
+
+
+def _writer_failing(monkeypatch, fail, at_part=2):
+    """geoparquet.Writer calling ``fail()`` on its part ``at_part``: a writer
+    process forked after this inherits it."""
+    from oysterflow import geoparquet
+
+    real, parts = geoparquet.Writer.write, []
+
+    def write(self, *rows):
+        parts.append(1)
+        if len(parts) == at_part:
+            fail()
+        real(self, *rows)
+
+    monkeypatch.setattr(geoparquet.Writer, "write", write)
+
+
+def disk_full():
+    raise OSError(28, "No space left on device")
+
+
+@pytest.mark.parametrize("fail, message", [
+    (die, "the process writing lines.parquet died (exit status -9)"),
+    (disk_full, "[Errno 28] No space left on device (test_cli_centerlines.py, line"),
+])
+def test_a_writer_process_that_fails_gives_a_clear_error_and_no_file(fail, message, tmp_path,
+                                                                     monkeypatch, capsys):
+    path = written(tmp_path, outlines(2010, "simple"))
+    _writer_failing(monkeypatch, fail)
+    out = tmp_path / "lines.parquet"
+    assert main(["centerlines", str(path), "-o", str(out), "-q", "--threads", "2"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert [p.name for p in tmp_path.iterdir()] == ["outlines.gpkg"]  # no temporary file
+    assert children() == []
+
+
+def test_the_writer_process_writes_the_file_the_writer_in_process_does(tmp_path):
+    from oysterflow import geoparquet
+    from oysterflow.cli.processes import WriterProcess
+
+    lines = np.array([shapely.LineString([(0, 0), (1, 2)]), None,
+                      shapely.LineString([(5, 5), (7, 3), (8, 8)])], dtype=object)
+    parts = [({"shell_id": np.array([1, 2]), "status": np.array(["ok", "failed"], dtype=object)},
+              lines[:2]),
+             ({"shell_id": np.array([3]), "status": np.array(["ok"], dtype=object)}, lines[2:])]
+    with geoparquet.Writer(tmp_path / "here.parquet", crs=CRS) as here:
+        for columns, geometry in parts:
+            here.write(columns, geometry)
+    with WriterProcess(tmp_path / "forked.parquet") as forked:
+        forked.check_crs(CRS)
+        for columns, geometry in parts:
+            forked.write(columns, shapely.to_wkb(geometry, flavor="iso"))
+        forked.close()
+    one, two = (pq.ParquetFile(tmp_path / f"{name}.parquet") for name in ("here", "forked"))
+    assert two.read().equals(one.read())
+    assert two.metadata.metadata == one.metadata.metadata
+    assert two.metadata.num_row_groups == 2
+    assert children() == []
+
+
+def test_the_writer_process_refuses_a_crs_in_feet_before_writing(tmp_path):
+    from oysterflow.cli.processes import WriterProcess
+
+    with WriterProcess(tmp_path / "x.parquet") as out, pytest.raises(OysterflowError,
+                                                                      match="has units"):
+        out.check_crs("EPSG:2227")
+    assert list(tmp_path.iterdir()) == [] and children() == []

@@ -34,9 +34,16 @@ def atomic_path(path, part: str = "") -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}{part}.tmp{path.suffix}")
+    tmp = temporary_path(path, os.getpid(), part)
     try:
         yield tmp
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def temporary_path(path, pid: int, part: str = "") -> Path:
+    """The temporary path of :func:`atomic_path` in process ``pid``: to
+    remove what a process killed in the block left behind."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.{pid}{part}.tmp{path.suffix}")
