@@ -308,3 +308,14 @@ def test_the_writer_process_refuses_a_crs_in_feet_before_writing(tmp_path):
                                                                       match="has units"):
         out.check_crs("EPSG:2227")
     assert list(tmp_path.iterdir()) == [] and children() == []
+
+
+def test_an_unreadable_input_ends_the_writer_process_too(tmp_path, capsys):
+    (tmp_path / "broken.gpkg").write_bytes(b"not a GeoPackage")
+    out = tmp_path / "lines.parquet"
+    assert main(["centerlines", str(tmp_path / "broken.gpkg"), "-o", str(out),
+                 "--threads", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot read outlines from" in err and "Traceback" not in err
+    assert [p.name for p in tmp_path.iterdir()] == ["broken.gpkg"]
+    assert children() == []

@@ -223,8 +223,9 @@ class WriterProcess:
     :func:`oysterflow.outlines.check_crs`) before it writes anything; the
     parts (:meth:`write`) pass pickled through a pipe, and the lines are
     rebuilt from their WKB there. :meth:`close` renames the file into place.
-    On leaving the block by an error, or when this process dies (the pipe
-    closes), the writer removes its temporary file and ends.
+    On leaving the block by an error the writer is ended, and its temporary
+    file removed; when this process dies (the pipe closes), the writer
+    removes its temporary file and ends.
 
     Raises
     ------
@@ -318,7 +319,11 @@ class WriterProcess:
             temporary_path(self.path, pid).unlink(missing_ok=True)
         return status
 
-    def __exit__(self, *exc):
+    def __exit__(self, kind, value, traceback):
+        if kind is not None and self.pid is not None:
+            import signal
+
+            os.kill(self.pid, signal.SIGTERM)  # not to wait for its imports or its part
         self._end()
 
     def _serve(self, commands, replies):
