@@ -111,6 +111,7 @@ class Writer:
         table = _part_table(columns, geometry, wkb, self.geometry_column)
         if self._writer is None:
             self._writer = pq.ParquetWriter(self._tmp, table.schema, compression="zstd",
+                                           use_dictionary=_dictionary_columns(table.schema),
                                            store_schema=False)
         self._writer.write_table(table)
         self._kinds.update(_geometry_types(geometry))
@@ -175,7 +176,19 @@ def _geo_metadata(geometry_column, geometry_types, bbox, crs) -> bytes:
 def write_table(path, table: pa.Table) -> None:
     """Write any Arrow table to Parquet atomically."""
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
+        pq.write_table(table, tmp, compression="zstd",
+                       use_dictionary=_dictionary_columns(table.schema))
+
+
+def _dictionary_columns(schema: pa.Schema) -> list[str]:
+    """The columns worth dictionary-encoding: the strings (statuses, rules,
+    flags repeat). For numbers, and above all for the geometry's WKB,
+    Parquet tries a dictionary and falls back to plain encoding once it
+    grows too large: for the central lines' table that attempt was about
+    30% of the write."""
+    return [field.name for field in schema
+            if pa.types.is_string(field.type) or pa.types.is_large_string(field.type)
+            or pa.types.is_dictionary(field.type)]
 
 
 def arrow_table(columns: dict, nan_as_null: bool = False) -> pa.Table:
