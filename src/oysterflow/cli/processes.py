@@ -346,7 +346,8 @@ class WriterProcess:
             os._exit(code)
 
     def _write_all(self, pipe, out):
-        import contextlib
+        """Check the CRS and write the parts as the messages of ``pipe`` ask,
+        answering through ``out``; returns 0 once the file is in place."""
         import pickle
 
         import pyproj  # noqa: F401 (loads now, while the command reads)
