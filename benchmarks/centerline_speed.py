@@ -19,7 +19,9 @@ Prints, in one run on the same generated outlines:
 - the targets' figures last, one line each (``TARGET ...``);
 - with ``--baseline SRC``, the same command run from another source tree
   (``PYTHONPATH=SRC``, e.g. ``/work/main/src``), alternated with this one's
-  runs, and the ratio of their best times on each thread count;
+  runs, and the ratio of their best times, and of their median times, on
+  each thread count (on a shared machine, the medians of ``--repeat 10``
+  or more tell small differences apart better);
 - where pygeoops is installed (``pip install .[bench]``), ms per shell of
   ``pygeoops.centerline(extend=True, simplifytolerance=0)`` in process on a
   sample of the same shells, timed between the command's runs (best of
@@ -40,6 +42,7 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -187,7 +190,8 @@ def main():
     for threads, runs in base.items() if base_env is not None else ():
         print(f"baseline {args.baseline} --threads {threads}: {min(runs):.2f} s wall (runs: "
               + ", ".join(f"{w:.2f}" for w in runs) + f"); this tree / baseline, best against "
-              f"best: {best[threads] / min(runs):.3f}")
+              f"best: {best[threads] / min(runs):.3f}, median against median: "
+              f"{statistics.median(walls[threads]) / statistics.median(runs):.3f}")
     print(f"fixed cost: the command on 10 outlines, 1 thread: {min(fixed):.2f} s (runs: "
           + ", ".join(f"{f:.2f}" for f in fixed) + ")")
     # runs were alternated: each pair saw about the same machine
