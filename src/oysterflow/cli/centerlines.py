@@ -27,8 +27,9 @@ def add_arguments(parser):
                         help="outline fields to carry into the output")
     parser.add_argument("--threads", type=int, default=None,
                         help="batches of shells run side by side in this many worker "
-                        "processes (one: in this process); the results do not depend on it "
-                        "(default: the CPUs this process may use)")
+                        "processes, and the file is written by one more (one: all in this "
+                        "process); the results do not depend on it (default: the CPUs this "
+                        "process may use)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     options.add_settings(parser, Params, "central line (config section centerline; the "
                          "paper's defaults, docs/centerline.md)")
