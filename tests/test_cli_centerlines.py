@@ -261,18 +261,19 @@ def disk_full():
     raise OSError(28, "No space left on device")
 
 
-@pytest.mark.parametrize("fail, message", [
-    (die, "the process writing lines.parquet died (exit status -9)"),
-    (disk_full, "[Errno 28] No space left on device (test_cli_centerlines.py, line"),
+@pytest.mark.parametrize("fail, threads, message", [
+    (die, 2, "the process writing lines.parquet died (exit status -9)"),
+    (disk_full, 2, "[Errno 28] No space left on device"),
+    (disk_full, 1, "[Errno 28] No space left on device"),  # the same, written here
 ])
-def test_a_writer_process_that_fails_gives_a_clear_error_and_no_file(fail, message, tmp_path,
-                                                                     monkeypatch, capsys):
+def test_a_writer_that_fails_gives_a_clear_error_and_no_file(fail, threads, message, tmp_path,
+                                                             monkeypatch, capsys):
     path = written(tmp_path, outlines(2010, "simple"))
     _writer_failing(monkeypatch, fail)
     out = tmp_path / "lines.parquet"
-    assert main(["centerlines", str(path), "-o", str(out), "-q", "--threads", "2"]) == 2
+    assert main(["centerlines", str(path), "-o", str(out), "-q", "--threads", str(threads)]) == 2
     err = capsys.readouterr().err
-    assert message in err and "Traceback" not in err
+    assert err == f"oysterflow centerlines: error: {message}\n"
     assert [p.name for p in tmp_path.iterdir()] == ["outlines.gpkg"]  # no temporary file
     assert children() == []
 
@@ -308,6 +309,18 @@ def test_the_writer_process_refuses_a_crs_in_feet_before_writing(tmp_path):
                                                                       match="has units"):
         out.check_crs("EPSG:2227")
     assert list(tmp_path.iterdir()) == [] and children() == []
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_an_output_under_a_file_is_a_clear_error(threads, tmp_path, capsys):
+    path = written(tmp_path, outlines(20, "simple"))
+    (tmp_path / "afile").write_text("")
+    assert main(["centerlines", str(path), "-o", str(tmp_path / "afile" / "lines.parquet"),
+                 "-q", "--threads", str(threads)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("oysterflow centerlines: error: [Errno 17] File exists: ")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "outlines.gpkg"]
+    assert children() == []
 
 
 def test_an_unreadable_input_ends_the_writer_process_too(tmp_path, capsys):

@@ -82,7 +82,9 @@ def _dispatch(argv):
     module = importlib.import_module(f"oysterflow.cli.{COMMANDS[args.command][0]}")
     try:
         return module.run(args) or 0, module
-    except OysterflowError as exc:
+    except (OysterflowError, OSError) as exc:
+        # an OSError here is the file system's answer (a full disk, an output
+        # path under a file): its message names the file
         print(f"oysterflow {args.command}: error: {exc}", file=sys.stderr)
         return 2, module
     except KeyboardInterrupt:

@@ -58,11 +58,12 @@ def _close(pipe) -> None:
 
 
 def _error_message(exc) -> str:
-    """An exception as one line: an OysterflowError's own message, anything
-    else with its type and the line that raised it."""
+    """An exception as one line: an OysterflowError's or an OSError's own
+    message (as the command gives it), anything else with its type and the
+    line that raised it."""
     import traceback
 
-    if isinstance(exc, OysterflowError):
+    if isinstance(exc, (OysterflowError, OSError)):
         return str(exc)
     where = traceback.extract_tb(exc.__traceback__)[-1]
     return (f"{type(exc).__name__}: {exc} ({Path(where.filename).name}, line {where.lineno}, "
