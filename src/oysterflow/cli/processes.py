@@ -97,7 +97,8 @@ class Workers:
     ------
     WorkerError
         When ``fn`` raises in a worker (the message gives its type, message
-        and the line that raised), or a worker dies (its exit status).
+        and the line that raised, or an OysterflowError's or OSError's
+        message alone), or a worker dies (its exit status).
 
     Examples
     --------
