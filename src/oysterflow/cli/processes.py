@@ -358,19 +358,13 @@ class WriterProcess:
         from oysterflow import geoparquet
         from oysterflow.outlines import check_crs
 
-        crs, writer = None, None
-        with contextlib.ExitStack() as stack:
+        _, crs = pickle.load(pipe)  # check_crs comes first
+        # a refused CRS ends the writer before anything is written
+        with geoparquet.Writer(self.path, crs=check_crs(crs)) as writer:
+            pickle.dump((True, None), out)
+            out.flush()
             # an EOFError leaves the block with the temporary file removed
-            while (message := pickle.load(pipe))[0] != "close":
-                if message[0] == "crs":
-                    crs = check_crs(message[1])
-                    pickle.dump((True, None), out)
-                    out.flush()
-                else:
-                    if writer is None:
-                        writer = stack.enter_context(geoparquet.Writer(self.path, crs=crs))
-                    writer.write(message[1], shapely.from_wkb(message[2]), message[2])
-            if writer is None:
-                raise OysterflowError(f"no rows to write to {self.path}")
+            while (message := pickle.load(pipe))[0] == "part":
+                writer.write(message[1], shapely.from_wkb(message[2]), message[2])
         pickle.dump((True, None), out)
         return 0
